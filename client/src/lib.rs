@@ -1,0 +1,1 @@
+//! Tandem client: wire types, client API and deadline monitor (in progress).

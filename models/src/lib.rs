@@ -1,0 +1,1 @@
+//! GuidanceNet (in progress).

@@ -1,0 +1,149 @@
+//! Sampling deviation events per the paper's protocol (SPEC §9): local windows, free start
+//! configurations in each, straight human paths of l ∈ {2..6} m at 1 m per step whose human
+//! disc stays free. Seeded: the same map, options and seed give the same cases.
+
+use crate::collision::{CollisionChecker, MotionChecker};
+use crate::deviation::Deviation;
+use crate::map::{DEFAULT_WINDOW_M, Map};
+use crate::system::Configuration;
+use nalgebra::{Point2, Vector2};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// How deviations are drawn.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SamplingOptions {
+    /// Side of the local windows (m).
+    pub window: f64,
+    /// A window must be at least this free to be used.
+    pub min_window_free: f64,
+    /// Deviation lengths (m), used in turn.
+    pub lengths: Vec<u32>,
+    /// Start configurations per window and paths per start.
+    pub starts_per_window: usize,
+    pub paths_per_start: usize,
+    /// Give up on a window or start after this many rejected draws.
+    pub max_tries: usize,
+}
+
+impl Default for SamplingOptions {
+    fn default() -> Self {
+        Self {
+            window: DEFAULT_WINDOW_M,
+            min_window_free: 0.2,
+            lengths: vec![2, 3, 4, 5, 6],
+            starts_per_window: 10,
+            paths_per_start: 1,
+            max_tries: 500,
+        }
+    }
+}
+
+/// One sampled deviation event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampledCase {
+    pub theta0: f64,
+    pub human_path: Vec<[f64; 2]>,
+    /// Deviation length l (m).
+    pub length: f64,
+    /// Centre of the local window it was drawn in.
+    pub window_center: [f64; 2],
+}
+
+impl SampledCase {
+    pub fn deviation(&self) -> Option<Deviation> {
+        Deviation::from_pairs(self.theta0, &self.human_path).ok()
+    }
+}
+
+/// Why no cases could be drawn.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SamplingError {
+    #[error("the map has no free cell")]
+    NoFreeSpace,
+    #[error("found only {found} of {wanted} cases after {tries} windows: the map has too little free space for the footprint")]
+    TooFewCases { found: usize, wanted: usize, tries: usize },
+    #[error("no deviation lengths given")]
+    NoLengths,
+}
+
+/// Draws `n` deviation events on `map`.
+pub fn sample_cases(map: &Map, checker: &CollisionChecker, n: usize, seed: u64, options: &SamplingOptions) -> Result<Vec<SampledCase>, SamplingError> {
+    if options.lengths.is_empty() {
+        return Err(SamplingError::NoLengths);
+    }
+    let free_cells: Vec<(i64, i64)> = (0..map.height() as i64)
+        .flat_map(|iy| (0..map.width() as i64).map(move |ix| (ix, iy)))
+        .filter(|&(ix, iy)| !map.blocked(ix, iy))
+        .collect();
+    if free_cells.is_empty() {
+        return Err(SamplingError::NoFreeSpace);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut cases = Vec::with_capacity(n);
+    let max_windows = n.max(1) * 20;
+    let mut windows = 0;
+    while cases.len() < n {
+        if windows >= max_windows {
+            return Err(SamplingError::TooFewCases { found: cases.len(), wanted: n, tries: windows });
+        }
+        windows += 1;
+        let (cx, cy) = free_cells[rng.random_range(0..free_cells.len())];
+        let center = map.cell_center(cx, cy);
+        if window_free_fraction(map, center, options.window) < options.min_window_free {
+            continue;
+        }
+        let half = 0.5 * options.window;
+        for _ in 0..options.starts_per_window {
+            let Some(start) = sample_start(map, checker, &mut rng, center, half, options.max_tries) else { break };
+            for _ in 0..options.paths_per_start {
+                if cases.len() >= n {
+                    return Ok(cases);
+                }
+                let length = options.lengths[cases.len() % options.lengths.len()];
+                let Some(path) = sample_path(checker, &mut rng, start, length, center, half, options.max_tries) else { continue };
+                cases.push(SampledCase {
+                    theta0: start.theta,
+                    human_path: path,
+                    length: f64::from(length),
+                    window_center: [center.x, center.y],
+                });
+            }
+        }
+    }
+    Ok(cases)
+}
+
+fn window_free_fraction(map: &Map, center: Point2<f64>, size: f64) -> f64 {
+    map.crop(center, size).map_or(0.0, |w| w.free_fraction())
+}
+
+/// A free configuration with the human inside the window.
+fn sample_start(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8Rng, center: Point2<f64>, half: f64, tries: usize) -> Option<Configuration> {
+    (0..tries).find_map(|_| {
+        let p = center + Vector2::new(rng.random_range(-half..half), rng.random_range(-half..half));
+        let q = Configuration::new(p, rng.random_range(-PI..PI));
+        (map.point_free(p) && checker.is_free(&q)).then_some(q)
+    })
+}
+
+/// A straight path of `length` m from the start, one point per metre, inside the window,
+/// along which the human's disc stays free.
+fn sample_path(checker: &CollisionChecker, rng: &mut ChaCha8Rng, start: Configuration, length: u32, center: Point2<f64>, half: f64, tries: usize) -> Option<Vec<[f64; 2]>> {
+    (0..tries).find_map(|_| {
+        let a = rng.random_range(-PI..PI);
+        let dir = Vector2::new(a.cos(), a.sin());
+        let points: Vec<Point2<f64>> = (0..=length).map(|i| start.human + f64::from(i) * dir).collect();
+        let inside = points.iter().all(|p| (p.x - center.x).abs() <= half && (p.y - center.y).abs() <= half);
+        if !inside {
+            return None;
+        }
+        let deviation = Deviation::new(start.theta, points).ok()?;
+        let mut motion = MotionChecker::new(checker, &deviation.path);
+        motion.human_path_free().ok()?;
+        Some(deviation.path.points().iter().map(|p| [p.x, p.y]).collect())
+    })
+}

@@ -1,0 +1,115 @@
+//! Argument parsing and dispatch of the subcommands.
+
+mod cases;
+mod map;
+mod plan;
+mod render;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use tandem::collision::{CheckerOptions, CollisionChecker};
+use tandem::map::Map;
+use tandem::record::MapRef;
+use tandem::system::SystemParams;
+
+/// Real-time backup paths for a human and a robot carrying a table.
+#[derive(Debug, Parser)]
+#[command(name = "tandem", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Plan backup paths: one deviation, or every case of a cases file.
+    Plan(plan::PlanArgs),
+    /// Draw plans from a plans file as PNG or SVG.
+    Render(render::RenderArgs),
+    /// Sample deviation events on a map (the paper's protocol).
+    Cases(cases::CasesArgs),
+    /// Generated floor plans.
+    #[command(subcommand)]
+    Map(map::MapCommand),
+}
+
+pub fn run() -> Result<ExitCode> {
+    match Cli::parse().command {
+        Command::Plan(args) => plan::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Cases(args) => cases::run(args),
+        Command::Map(cmd) => map::run(cmd),
+    }
+}
+
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Options shared by commands that check collisions.
+#[derive(Debug, Clone, clap::Args)]
+struct FootprintArgs {
+    /// JSON file with a `system` footprint (SPEC §4); defaults to the SPEC's footprint.
+    #[arg(long)]
+    system: Option<PathBuf>,
+    /// Safety margin of the collision checker (m).
+    #[arg(long, default_value_t = CheckerOptions::default().safety_margin)]
+    margin: f64,
+}
+
+impl FootprintArgs {
+    fn system(&self) -> Result<Option<SystemParams>> {
+        let Some(path) = &self.system else { return Ok(None) };
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        #[derive(serde::Deserialize)]
+        struct Wrapper {
+            system: SystemParams,
+        }
+        let parsed: Result<Wrapper, _> = serde_json::from_str(&text);
+        let system = match parsed {
+            Ok(w) => w.system,
+            Err(_) => serde_json::from_str(&text).with_context(|| format!("{}: not a footprint", path.display()))?,
+        };
+        Ok(Some(system))
+    }
+}
+
+/// Loads a map reference with a message that names it.
+fn load_map(map: &MapRef) -> Result<Map> {
+    map.load().with_context(|| format!("cannot load map {}", map.label()))
+}
+
+fn build_checker(map: &Map, system: &SystemParams, margin: f64) -> Result<CollisionChecker> {
+    CollisionChecker::new(map, system, &CheckerOptions { safety_margin: margin }).context("invalid footprint or checker options")
+}
+
+/// Writes JSON to `out`, or to stdout when `out` is None.
+fn write_json<T: serde::Serialize>(value: &T, out: Option<&Path>) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    match out {
+        Some(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+            }
+            std::fs::write(path, text + "\n").with_context(|| format!("{}: cannot write", path.display()))
+        }
+        None => {
+            println!("{text}");
+            Ok(())
+        }
+    }
+}
+
+/// A progress bar on stderr with an ETA.
+fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    let style = indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} ({{per_sec}}, eta {{eta}})"))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    bar.set_style(style);
+    bar
+}

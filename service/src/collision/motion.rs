@@ -1,0 +1,94 @@
+//! Checking continuous motions along the human's path (SPEC §6).
+//!
+//! A motion from (s_a, θ_a) to (s_b, θ_b) is sampled, never swept, and still cannot miss a
+//! collision: every sample that passes has a certified clearance c ≥ safety margin m, so all
+//! configurations within a point move of c of it are free; the next sample is placed at a
+//! point move of c + m − slack, where its own clearance (≥ m) takes over. In open space c is
+//! large and a motion costs two or three checks; near walls samples are ~1.8 m apart in
+//! point motion (3.6 cm with the default 2 cm margin).
+
+use super::CollisionChecker;
+use crate::deviation::HumanPath;
+use crate::system::Configuration;
+
+/// A point of the planning space: arc length along the human path and orientation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct State {
+    pub s: f64,
+    pub theta: f64,
+}
+
+impl State {
+    pub fn new(s: f64, theta: f64) -> Self {
+        Self { s, theta }
+    }
+}
+
+/// Configuration and motion checks along one human path, counting every configuration check.
+#[derive(Debug)]
+pub struct MotionChecker<'a> {
+    checker: &'a CollisionChecker,
+    path: &'a HumanPath,
+    /// Configuration checks made so far.
+    pub checks: u64,
+}
+
+impl<'a> MotionChecker<'a> {
+    pub fn new(checker: &'a CollisionChecker, path: &'a HumanPath) -> Self {
+        Self { checker, path, checks: 0 }
+    }
+
+    pub fn checker(&self) -> &'a CollisionChecker {
+        self.checker
+    }
+    pub fn path(&self) -> &'a HumanPath {
+        self.path
+    }
+
+    pub fn configuration(&self, st: State) -> Configuration {
+        Configuration::new(self.path.point_at(st.s), st.theta)
+    }
+
+    /// `None` if the state is blocked, else its certified clearance (≥ the margin).
+    pub fn state_clearance(&mut self, st: State) -> Option<f64> {
+        self.checks += 1;
+        self.checker.free_clearance(&self.configuration(st))
+    }
+
+    /// Whether the straight motion `from → to` in (s, θ) is free, given `from`'s certified
+    /// clearance. Returns `to`'s clearance when it is.
+    pub fn motion_free(&mut self, from: State, from_clearance: f64, to: State) -> Option<f64> {
+        let (ds, dtheta) = (to.s - from.s, to.theta - from.theta);
+        let total = self.checker.system().max_point_move(ds, dtheta);
+        let m = self.checker.safety_margin();
+        let slack = 0.1 * m;
+        let mut t = 0.0;
+        let mut c = from_clearance;
+        loop {
+            t += (c + m - slack) / total;
+            if !(t < 1.0) {
+                return self.state_clearance(to);
+            }
+            c = self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta))?;
+        }
+    }
+
+    /// Whether the human's own disc stays free along the whole path (the robot and table
+    /// ignored). Err carries the arc length of the first blocked sample.
+    pub fn human_path_free(&mut self) -> Result<(), f64> {
+        let checker = self.checker;
+        let r = checker.system().human_radius;
+        let m = checker.safety_margin();
+        let slack = 0.1 * m;
+        let length = self.path.length();
+        let mut s = 0.0;
+        loop {
+            self.checks += 1;
+            let c = checker.disc_clearance(self.path.point_at(s), r).ok_or(s)?;
+            if s >= length {
+                return Ok(());
+            }
+            s = (s + c + m - slack).min(length);
+        }
+    }
+}

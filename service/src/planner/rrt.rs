@@ -1,0 +1,215 @@
+//! RRT in (s, θ) (SPEC §7), with the sampler as a seam so that plain and guided RRT share
+//! one tree.
+//!
+//! The tree only grows forwards in s: the nearest node is taken among nodes with smaller s,
+//! under d² = Δs² + (L·Δθ)² (θ weighted by the lever arm), and steering moves at most one
+//! step in s with the rotation clamped to the turn-rate bound, so every edge is a legal
+//! motion and the search wastes nothing on backward or too-fast steps.
+
+use super::{Budget, NoPlanReason, PlanOutcome, PlanResult, elapsed_ms, precheck};
+use crate::collision::{CollisionChecker, MotionChecker, State};
+use crate::deviation::Deviation;
+use crate::plan::{Plan, PlanStats};
+use crate::system::wrap_angle;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+use std::time::Instant;
+
+/// Settings of the RRT.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RrtOptions {
+    /// Largest advance in s per extension (m).
+    pub step: f64,
+    /// Share of samples drawn at s = S.
+    pub goal_bias: f64,
+    /// Random shortcut attempts on the found path (0 = keep the raw tree path).
+    pub shortcut_attempts: u32,
+}
+
+impl Default for RrtOptions {
+    fn default() -> Self {
+        Self { step: 0.5, goal_bias: 0.1, shortcut_attempts: 8 }
+    }
+}
+
+/// Where the tree grows next.
+pub trait Sampler {
+    fn sample(&mut self, rng: &mut ChaCha8Rng) -> State;
+}
+
+/// Plain RRT's sampler: uniform in [0, S] × [−π, π) with a goal bias towards s = S.
+#[derive(Debug, Clone, Copy)]
+pub struct UniformSampler {
+    pub length: f64,
+    pub goal_bias: f64,
+}
+
+impl Sampler for UniformSampler {
+    fn sample(&mut self, rng: &mut ChaCha8Rng) -> State {
+        let theta = rng.random_range(-PI..PI);
+        if rng.random_bool(self.goal_bias.clamp(0.0, 1.0)) {
+            State::new(self.length, theta)
+        } else {
+            State::new(rng.random_range(0.0..=self.length), theta)
+        }
+    }
+}
+
+/// Plain RRT on one deviation, deterministic for a seed.
+pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &RrtOptions, budget: Budget, seed: u64) -> PlanResult {
+    let mut sampler = UniformSampler { length: deviation.path.length(), goal_bias: options.goal_bias };
+    search(checker, deviation, options, budget, seed, &mut sampler, &[], Instant::now())
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    state: State,
+    parent: u32,
+    clearance: f64,
+}
+
+/// The shared RRT loop. `initial_guess` (waypoints from s = 0, e.g. a network's prediction)
+/// is tried first as a chain of edges; `start` is when the request began, so that time spent
+/// before the search (inference) counts against the budget and in `time_ms`.
+#[allow(clippy::too_many_arguments)]
+pub fn search(
+    checker: &CollisionChecker,
+    deviation: &Deviation,
+    options: &RrtOptions,
+    budget: Budget,
+    seed: u64,
+    sampler: &mut dyn Sampler,
+    initial_guess: &[State],
+    start: Instant,
+) -> PlanResult {
+    let mut motion = MotionChecker::new(checker, &deviation.path);
+    let finish = |outcome, motion: &MotionChecker, iterations, tree_size| PlanResult {
+        outcome,
+        stats: PlanStats {
+            time_ms: elapsed_ms(start),
+            inference_ms: None,
+            iterations,
+            tree_size,
+            collision_checks: motion.checks,
+        },
+    };
+    let c0 = match precheck(&mut motion, deviation) {
+        Ok(c) => c,
+        Err(outcome) => return finish(outcome, &motion, 0, 0),
+    };
+    let length = deviation.path.length();
+    let max_turn = checker.system().max_turn_rate;
+    let lever = checker.system().pivot_distance;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut nodes = vec![Node { state: State::new(0.0, deviation.theta0), parent: u32::MAX, clearance: c0 }];
+
+    // The guess first: follow it as far as it stays free.
+    if let Some(goal) = follow_guess(&mut motion, &mut nodes, initial_guess, length) {
+        let plan = extract_plan(&mut motion, &nodes, goal, options, &mut rng);
+        let n = nodes.len() as u64;
+        return finish(PlanOutcome::Found(plan), &motion, 0, n);
+    }
+
+    let mut iterations = 0u64;
+    while iterations < budget.max_iterations {
+        if iterations % 16 == 0 && start.elapsed() >= budget.time {
+            let n = nodes.len() as u64;
+            return finish(PlanOutcome::NoPlan { reason: NoPlanReason::TimeBudget }, &motion, iterations, n);
+        }
+        iterations += 1;
+        let target = sampler.sample(&mut rng);
+        let Some(near) = nearest(&nodes, target, lever) else { continue };
+        let from = nodes[near];
+        let new = steer(from.state, target, options.step, max_turn, length);
+        let Some(clearance) = motion.motion_free(from.state, from.clearance, new) else { continue };
+        nodes.push(Node { state: new, parent: near as u32, clearance });
+        if new.s >= length {
+            let goal = nodes.len() - 1;
+            let plan = extract_plan(&mut motion, &nodes, goal, options, &mut rng);
+            let n = nodes.len() as u64;
+            return finish(PlanOutcome::Found(plan), &motion, iterations, n);
+        }
+    }
+    let n = nodes.len() as u64;
+    finish(PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget }, &motion, iterations, n)
+}
+
+/// The node nearest to `target` among those strictly behind it in s.
+fn nearest(nodes: &[Node], target: State, lever: f64) -> Option<usize> {
+    let mut best = None;
+    let mut best_d = f64::INFINITY;
+    for (i, n) in nodes.iter().enumerate() {
+        let ds = target.s - n.state.s;
+        if ds <= 1e-9 {
+            continue;
+        }
+        let dtheta = lever * wrap_angle(target.theta - n.state.theta);
+        let d = ds * ds + dtheta * dtheta;
+        if d < best_d {
+            best_d = d;
+            best = Some(i);
+        }
+    }
+    best
+}
+
+/// One step from `from` towards `target`: at most `step` in s, rotation within the bound.
+fn steer(from: State, target: State, step: f64, max_turn: f64, length: f64) -> State {
+    let ds = (target.s - from.s).min(step);
+    let s = if from.s + ds >= length - 1e-9 { length } else { from.s + ds };
+    let limit = max_turn * (s - from.s) * (1.0 - 1e-9);
+    let dtheta = wrap_angle(target.theta - from.theta).clamp(-limit, limit);
+    State::new(s, from.theta + dtheta)
+}
+
+/// Adds the guess's waypoints as a chain while each edge is legal and free; returns the goal
+/// node if the chain reaches s = S.
+fn follow_guess(motion: &mut MotionChecker, nodes: &mut Vec<Node>, guess: &[State], length: f64) -> Option<usize> {
+    let max_turn = motion.checker().system().max_turn_rate;
+    for w in guess.iter().skip_while(|w| w.s <= 0.0) {
+        let from = *nodes.last()?;
+        let ds = w.s.min(length) - from.state.s;
+        if ds <= 1e-9 {
+            continue;
+        }
+        let limit = max_turn * ds * (1.0 - 1e-9);
+        let to = State::new(from.state.s + ds, from.state.theta + (w.theta - from.state.theta).clamp(-limit, limit));
+        let clearance = motion.motion_free(from.state, from.clearance, to)?;
+        nodes.push(Node { state: to, parent: (nodes.len() - 1) as u32, clearance });
+        if to.s >= length - 1e-9 {
+            return Some(nodes.len() - 1);
+        }
+    }
+    None
+}
+
+/// The root-to-goal path, shortcut by random re-connections that stay free.
+fn extract_plan(motion: &mut MotionChecker, nodes: &[Node], goal: usize, options: &RrtOptions, rng: &mut ChaCha8Rng) -> Plan {
+    let mut path = Vec::new();
+    let mut i = goal;
+    while i != u32::MAX as usize {
+        path.push(nodes[i]);
+        i = nodes[i].parent as usize;
+    }
+    path.reverse();
+    // Skipping nodes keeps the turn rate legal: |Σ Δθ| ≤ Σ |Δθ| ≤ max_turn · Σ Δs.
+    for _ in 0..options.shortcut_attempts {
+        if path.len() < 3 {
+            break;
+        }
+        let a = rng.random_range(0..path.len() - 2);
+        let b = rng.random_range(a + 2..path.len());
+        if let Some(c) = motion.motion_free(path[a].state, path[a].clearance, path[b].state) {
+            path[b].clearance = c;
+            path.drain(a + 1..b);
+        }
+    }
+    let mut waypoints: Vec<State> = path.iter().map(|n| n.state).collect();
+    if let Some(last) = waypoints.last_mut() {
+        last.s = motion.path().length();
+    }
+    Plan { waypoints }
+}

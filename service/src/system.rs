@@ -1,0 +1,138 @@
+//! The human–table–robot system (SPEC §4): its footprint and configurations.
+
+use nalgebra::{Point2, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// The footprint and motion limit of the system. Serialised in every plan (SPEC §10).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SystemParams {
+    /// Distance L between the human's and the robot's pivots (m).
+    pub pivot_distance: f64,
+    /// Table rectangle along θ, centred at the pivots' midpoint (m).
+    pub table_length: f64,
+    pub table_width: f64,
+    /// Disc at the human's pivot (m).
+    pub human_radius: f64,
+    /// Disc at the robot's pivot (m).
+    pub robot_radius: f64,
+    /// Bound on |dθ/ds| (rad per metre walked by the human).
+    pub max_turn_rate: f64,
+}
+
+impl Default for SystemParams {
+    fn default() -> Self {
+        Self {
+            pivot_distance: 2.2,
+            table_length: 1.6,
+            table_width: 0.8,
+            human_radius: 0.3,
+            robot_radius: 0.35,
+            max_turn_rate: std::f64::consts::FRAC_PI_4,
+        }
+    }
+}
+
+/// A footprint parameter that is not a positive finite number.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("system: `{field}` must be a finite number > 0 (got {value})")]
+pub struct SystemError {
+    pub field: &'static str,
+    pub value: f64,
+}
+
+impl SystemParams {
+    /// Checks that every parameter is a positive finite number.
+    pub fn validate(&self) -> Result<(), SystemError> {
+        for (field, value) in [
+            ("pivot_distance", self.pivot_distance),
+            ("table_length", self.table_length),
+            ("table_width", self.table_width),
+            ("human_radius", self.human_radius),
+            ("robot_radius", self.robot_radius),
+            ("max_turn_rate", self.max_turn_rate),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SystemError { field, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// The largest distance of any footprint point from the human's pivot: how far a point
+    /// can move per radian of rotation (SPEC §6).
+    pub fn reach(&self) -> f64 {
+        let corner = Vector2::new(
+            0.5 * self.pivot_distance + 0.5 * self.table_length,
+            0.5 * self.table_width,
+        )
+        .norm();
+        (self.pivot_distance + self.robot_radius).max(corner).max(self.human_radius)
+    }
+
+    /// Bound on how far any footprint point moves between two configurations whose human
+    /// positions are `ds` apart along the path and whose orientations differ by `dtheta`.
+    pub fn max_point_move(&self, ds: f64, dtheta: f64) -> f64 {
+        ds.abs() + self.reach() * dtheta.abs()
+    }
+}
+
+/// A configuration q = (p_h, θ): the human's pivot and the direction from human to robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Configuration {
+    pub human: Point2<f64>,
+    pub theta: f64,
+}
+
+impl Configuration {
+    pub fn new(human: Point2<f64>, theta: f64) -> Self {
+        Self { human, theta }
+    }
+
+    /// Unit vector from the human towards the robot.
+    pub fn heading(&self) -> Vector2<f64> {
+        Vector2::new(self.theta.cos(), self.theta.sin())
+    }
+
+    /// The robot's pivot p_r = p_h + L·(cos θ, sin θ).
+    pub fn robot(&self, system: &SystemParams) -> Point2<f64> {
+        self.human + system.pivot_distance * self.heading()
+    }
+
+    /// The centre of the table (the pivots' midpoint).
+    pub fn table_center(&self, system: &SystemParams) -> Point2<f64> {
+        self.human + 0.5 * system.pivot_distance * self.heading()
+    }
+}
+
+/// Wraps an angle into (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let w = a.rem_euclid(TAU);
+    if w > PI { w - TAU } else { w }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reach_is_the_far_edge_of_the_robot_disc_by_default() {
+        assert!((SystemParams::default().reach() - 2.55).abs() < 1e-12);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let s = SystemParams { table_width: f64::NAN, ..Default::default() };
+        assert_eq!(s.validate().unwrap_err().field, "table_width");
+    }
+
+    #[test]
+    fn wrap_angle_stays_in_range() {
+        for a in [-10.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI] {
+            let w = wrap_angle(a);
+            assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
+            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+        }
+    }
+}

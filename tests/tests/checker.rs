@@ -1,0 +1,83 @@
+//! The fast checker against the reference checker: never "free" where the reference says
+//! "blocked", on generated floor plans and on every real map.
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, TestRunner};
+use tandem::collision::{CheckerOptions, CollisionChecker};
+use tandem::map::Map;
+use tandem::system::{Configuration, SystemParams};
+use tandem_tests::reference::ReferenceChecker;
+
+/// Random configurations with the human near a free cell (uniform configurations on real
+/// maps would mostly fall in unknown space and test nothing).
+fn fast_never_frees_a_blocked_configuration(map: &Map, cases: u32, name: &str) {
+    let system = SystemParams::default();
+    let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
+    let reference = ReferenceChecker::new(map, system);
+    let free = tandem_tests::free_cells(map);
+    let res = map.resolution();
+    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI);
+    let agree_free = std::cell::Cell::new(0u32);
+    let reference_free = std::cell::Cell::new(0u32);
+    runner
+        .run(&strategy, |(i, dx, dy, theta)| {
+            let c = map.cell_center(free[i].0, free[i].1);
+            let (x, y) = (c.x + dx * 4.0 * res, c.y + dy * 4.0 * res);
+            let fast_free = fast.is_free(&Configuration::new(nalgebra::Point2::new(x, y), theta));
+            let ref_free = reference.is_free(x, y, theta);
+            prop_assert!(!fast_free || ref_free, "{name}: fast calls ({x}, {y}, {theta}) free, the reference does not");
+            reference_free.set(reference_free.get() + u32::from(ref_free));
+            agree_free.set(agree_free.get() + u32::from(fast_free));
+            Ok(())
+        })
+        .unwrap();
+    // Conservative, but not uselessly so.
+    let (agree, free) = (agree_free.get(), reference_free.get());
+    assert!(agree as f64 >= 0.8 * free as f64, "{name}: fast frees {agree} of {free}");
+}
+
+#[test]
+fn on_generated_floor_plans() {
+    for seed in 0..3 {
+        let opts = tandem::map::generate::FloorPlanOptions { noise: 0.5 * seed as f64, ..Default::default() };
+        let map = tandem::map::generate::generate(seed, &opts).unwrap();
+        fast_never_frees_a_blocked_configuration(&map, 3000, &format!("generated seed {seed}"));
+    }
+}
+
+#[test]
+fn on_every_shared_map() {
+    let Some(maps) = tandem_tests::shared_maps() else { return };
+    for path in maps {
+        let map = tandem::map::ros::load(&path).unwrap();
+        fast_never_frees_a_blocked_configuration(&map, 3000, &path.display().to_string());
+    }
+}
+
+/// Configurations a hair away from a wall: where the narrow phase decides.
+#[test]
+fn at_contact_distance_from_a_wall() {
+    let mut map = Map::filled(100, 120, 0.05, nalgebra::Point2::origin(), tandem::map::CellState::Free).unwrap();
+    for i in 0..100 {
+        map.set_cell(i, 100, tandem::map::CellState::Occupied); // wall y ∈ [5.00, 5.05]
+    }
+    let system = SystemParams::default();
+    let fast = CollisionChecker::new(&map, &system, &CheckerOptions::default()).unwrap();
+    let reference = ReferenceChecker::new(&map, system);
+    // Human disc below the wall, robot straight below it, at gaps from −1 cm to +4 cm.
+    let down = -std::f64::consts::FRAC_PI_2;
+    for k in -10..=40 {
+        let gap = k as f64 * 0.001;
+        let y = 5.0 - 0.3 - gap;
+        let q = Configuration::new(nalgebra::Point2::new(1.0, y), down);
+        assert!(!fast.is_free(&q) || reference.is_free(1.0, y, down), "gap {gap}");
+        // Free beyond the margin (2 cm) by the fast check, blocked at contact.
+        if gap > 0.0201 {
+            assert!(fast.is_free(&q), "gap {gap} should be free");
+        }
+        if gap < 0.0 {
+            assert!(!reference.is_free(1.0, y, down), "gap {gap} should be blocked");
+        }
+    }
+}

@@ -1,0 +1,153 @@
+//! Plain RRT and the lattice search: valid plans (by the reference checker), determinism,
+//! and the right typed outcome for every kind of bad input.
+
+use nalgebra::Point2;
+use std::time::Duration;
+use tandem::cases::{SamplingOptions, sample_cases};
+use tandem::collision::{CheckerOptions, CollisionChecker};
+use tandem::deviation::{Deviation, InputError};
+use tandem::map::{CellState, Map};
+use tandem::planner::{self, Budget, NoPlanReason, PlanOutcome, PlannerKind, PlanningSettings};
+use tandem::system::SystemParams;
+use tandem_tests::reference::ReferenceChecker;
+
+/// A generous budget in iterations only: tests never depend on the machine's speed.
+fn settings(kind: PlannerKind, seed: u64) -> PlanningSettings {
+    PlanningSettings {
+        kind,
+        seed,
+        budget: Budget { time: Duration::from_secs(3600), max_iterations: 20_000 },
+        ..Default::default()
+    }
+}
+
+fn assert_valid(map: &Map, deviation: &Deviation, outcome: &PlanOutcome, what: &str) {
+    let PlanOutcome::Found(plan) = outcome else { return };
+    let reference = ReferenceChecker::new(map, SystemParams::default());
+    let path: Vec<[f64; 2]> = deviation.path.points().iter().map(|p| [p.x, p.y]).collect();
+    let waypoints: Vec<[f64; 2]> = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
+    if let Err(v) = reference.check_plan(deviation.theta0, &path, &waypoints) {
+        panic!("{what}: invalid plan {v:?}: θ0 {}, path {path:?}, waypoints {waypoints:?}", deviation.theta0);
+    }
+}
+
+/// Plans sampled deviations with both planners; every plan valid, and RRT solves what the
+/// lattice finds feasible.
+fn plans_are_valid_and_complete(map: &Map, n: usize, seed: u64, name: &str) {
+    let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let cases = sample_cases(map, &checker, n, seed, &SamplingOptions::default()).unwrap();
+    let (mut feasible, mut solved) = (0, 0);
+    for (i, case) in cases.iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let rrt = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, i as u64));
+        let lattice = planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0));
+        assert_valid(map, &dev, &rrt.outcome, &format!("{name} case {i} rrt (seed {i})"));
+        assert_valid(map, &dev, &lattice.outcome, &format!("{name} case {i} lattice"));
+        if lattice.plan().is_some() {
+            feasible += 1;
+            solved += usize::from(rrt.plan().is_some());
+        }
+    }
+    assert!(feasible > n / 2, "{name}: only {feasible} of {n} feasible");
+    assert!(solved as f64 >= 0.95 * feasible as f64, "{name}: RRT solved {solved} of {feasible} feasible");
+}
+
+#[test]
+fn plans_on_a_generated_floor_plan_are_valid() {
+    let map = tandem::map::generate::default_map();
+    plans_are_valid_and_complete(&map, 60, 11, "generated");
+}
+
+#[test]
+fn plans_on_every_shared_map_are_valid() {
+    let Some(maps) = tandem_tests::shared_maps() else { return };
+    for path in maps {
+        let map = tandem::map::ros::load(&path).unwrap();
+        plans_are_valid_and_complete(&map, 15, 3, &path.display().to_string());
+    }
+}
+
+#[test]
+fn same_seed_same_plan() {
+    let map = tandem::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let cases = sample_cases(&map, &checker, 10, 5, &SamplingOptions::default()).unwrap();
+    assert_eq!(cases, sample_cases(&map, &checker, 10, 5, &SamplingOptions::default()).unwrap());
+    for case in &cases {
+        let dev = case.deviation().unwrap();
+        let a = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, 42));
+        let b = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, 42));
+        assert_eq!(a.outcome, b.outcome);
+        assert_eq!((a.stats.iterations, a.stats.collision_checks), (b.stats.iterations, b.stats.collision_checks));
+    }
+}
+
+/// An empty 20 × 10 m room with a wall across x ∈ [10, 10.5] except for a gap.
+fn room_with_wall(gap: bool) -> Map {
+    let mut map = Map::filled(400, 200, 0.05, Point2::origin(), CellState::Free).unwrap();
+    for iy in 0..200 {
+        for ix in 200..210 {
+            if !(gap && (80..120).contains(&iy)) {
+                map.set_cell(ix, iy, CellState::Occupied);
+            }
+        }
+    }
+    map
+}
+
+fn outcome(map: &Map, theta0: f64, path: &[[f64; 2]], kind: PlannerKind) -> PlanOutcome {
+    let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    planner::plan_raw(&checker, theta0, path, &settings(kind, 0)).outcome
+}
+
+#[test]
+fn bad_inputs_get_typed_outcomes() {
+    let map = room_with_wall(false);
+    for kind in [PlannerKind::Rrt, PlannerKind::Lattice] {
+        let bad = |theta0: f64, path: &[[f64; 2]]| match outcome(&map, theta0, path, kind) {
+            PlanOutcome::BadInput(e) => e,
+            other => panic!("{kind:?}: expected bad input, got {other:?}"),
+        };
+        assert!(matches!(bad(f64::NAN, &[[2.0, 5.0], [4.0, 5.0]]), InputError::NotFinite { what: "theta0", .. }));
+        assert!(matches!(bad(0.0, &[[2.0, 5.0], [f64::INFINITY, 5.0]]), InputError::NotFinite { .. }));
+        assert!(matches!(bad(0.0, &[[2.0, f64::NAN], [4.0, 5.0]]), InputError::NotFinite { .. }));
+        assert_eq!(bad(0.0, &[]), InputError::TooFewPoints(0));
+        let long: Vec<[f64; 2]> = (0..65).map(|i| [2.0 + 0.05 * i as f64, 5.0]).collect();
+        assert_eq!(bad(0.0, &long), InputError::TooManyPoints(65));
+        assert_eq!(bad(0.0, &[[2.0, 5.0], [2.0, 5.0]]), InputError::ZeroLength);
+    }
+}
+
+#[test]
+fn a_start_in_collision_and_a_path_through_a_wall_are_infeasible() {
+    let map = room_with_wall(false);
+    for kind in [PlannerKind::Rrt, PlannerKind::Lattice] {
+        // Robot disc inside the wall.
+        let start_blocked = outcome(&map, 0.0, &[[8.0, 5.0], [8.0, 7.0]], kind);
+        assert_eq!(start_blocked, PlanOutcome::StartInCollision, "{kind:?}");
+        // Human walks into the wall.
+        let through = outcome(&map, std::f64::consts::PI, &[[7.0, 5.0], [12.0, 5.0]], kind);
+        assert!(matches!(through, PlanOutcome::HumanPathBlocked { s } if s > 2.0 && s < 3.0), "{kind:?}: {through:?}");
+        // Outside the map.
+        assert_eq!(outcome(&map, 0.0, &[[-5.0, 5.0], [-3.0, 5.0]], kind), PlanOutcome::StartInCollision);
+    }
+}
+
+#[test]
+fn a_robot_pushed_into_a_wall_faster_than_it_can_turn_has_no_plan() {
+    // Wall x ∈ [4.6, 5.0]; the robot's disc starts 5 cm from it, θ0 = 0, the human walks 2 m
+    // towards it. After 1 m the robot needs cos θ ≤ 1 − 0.95/2.2, i.e. |θ| ≥ 1.02 rad, but it
+    // can have turned at most π/4: no backup path exists, though start and human path are free.
+    let mut map = Map::filled(400, 200, 0.05, Point2::origin(), CellState::Free).unwrap();
+    for iy in 0..200 {
+        for ix in 92..100 {
+            map.set_cell(ix, iy, CellState::Occupied);
+        }
+    }
+    let path = [[2.0, 5.0], [4.0, 5.0]];
+    assert_eq!(outcome(&map, 0.0, &path, PlannerKind::Lattice), PlanOutcome::NoPlan { reason: NoPlanReason::Exhausted });
+    assert_eq!(outcome(&map, 0.0, &path, PlannerKind::Rrt), PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget });
+    // Walking away from the wall is easy.
+    let away = [[2.0, 5.0], [0.5, 5.0]];
+    assert!(matches!(outcome(&map, 0.0, &away, PlannerKind::Rrt), PlanOutcome::Found(_)));
+}
