@@ -4,6 +4,8 @@
 //! `cargo bench -p tandem-benches --bench core` (uses `../shared/maps/willow_garage/
 //! willow-full-0.05.yaml`, or `TANDEM_BENCH_MAP`; the built-in floor plan when neither exists).
 
+#![allow(clippy::expect_used)] // a benchmark without its setup has nothing to measure
+
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Duration;

@@ -12,6 +12,7 @@
 
 pub mod cases;
 pub mod collision;
+pub mod daemon;
 pub mod deviation;
 pub mod map;
 pub mod plan;

@@ -58,6 +58,9 @@ pub struct PlanRecord {
     pub case: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub seed: Option<u64>,
+    /// End-to-end latency seen by a client (`tandem load`).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub latency_ms: Option<f64>,
 }
 
 /// JSON has no NaN: a θ0 that could not be parsed is written as `null` and read back as NaN.
@@ -69,7 +72,7 @@ impl PlanRecord {
     /// The record of a planner's result on `deviation`.
     pub fn from_result(map: &MapRef, system: &SystemParams, deviation: &Deviation, planner: &str, result: &PlanResult) -> Self {
         let human_path = deviation.path.points().iter().map(|p| [p.x, p.y]).collect();
-        let mut record = Self::empty(map, system, deviation.theta0, human_path, Status::Ok, planner);
+        let mut record = Self::new(map, system, deviation.theta0, human_path, Status::Ok, planner);
         record.stats = result.stats.clone();
         match &result.outcome {
             PlanOutcome::Found(plan) => {
@@ -99,12 +102,13 @@ impl PlanRecord {
 
     /// A `bad_request` record for input that never became a [`Deviation`].
     pub fn bad_request(map: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, planner: &str, reason: String) -> Self {
-        let mut r = Self::empty(map, system, theta0, human_path, Status::BadRequest, planner);
+        let mut r = Self::new(map, system, theta0, human_path, Status::BadRequest, planner);
         r.reason = Some(reason);
         r
     }
 
-    fn empty(map: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, status: Status, planner: &str) -> Self {
+    /// A record with no plan and no stats yet.
+    pub fn new(map: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, status: Status, planner: &str) -> Self {
         Self {
             map: Some(map.label()),
             system: *system,
@@ -119,22 +123,25 @@ impl PlanRecord {
             reason: None,
             case: None,
             seed: None,
+            latency_ms: None,
         }
     }
 }
 
-/// A file of plans: `{"cases": [...]}` (what Tandem writes) or a bare list.
+/// A file of plans: `{"cases": [...]}` (`tandem plan`), `{"plans": [...]}` (`tandem load`,
+/// `tandem eval`) or a bare list.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum PlansFile {
     Cases { cases: Vec<PlanRecord> },
+    Plans { plans: Vec<PlanRecord> },
     List(Vec<PlanRecord>),
 }
 
 impl PlansFile {
     pub fn into_records(self) -> Vec<PlanRecord> {
         match self {
-            PlansFile::Cases { cases } | PlansFile::List(cases) => cases,
+            PlansFile::Cases { cases: plans } | PlansFile::Plans { plans } | PlansFile::List(plans) => plans,
         }
     }
 }

@@ -1,5 +1,7 @@
 //! The `tandem` binary as a user runs it.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
 use std::path::Path;
 use std::process::{Command, Output};
 

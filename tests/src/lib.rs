@@ -33,3 +33,33 @@ pub fn free_cells(map: &tandem::map::Map) -> Vec<(i64, i64)> {
         .filter(|&(ix, iy)| !map.blocked(ix, iy))
         .collect()
 }
+
+/// The `tandem` binary of this build, built on first use (tests of this crate spawn it).
+#[allow(clippy::expect_used)] // test infrastructure: without the binary there is no test
+pub fn tandem_binary() -> PathBuf {
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            // target/<profile>/deps/<test binary> → target/<profile>/tandem
+            let exe = std::env::current_exe().expect("test binary path");
+            let profile_dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>");
+            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+            let mut build = std::process::Command::new(cargo);
+            build.args(["build", "-q", "-p", "tandem", "--bin", "tandem"]);
+            if profile_dir.ends_with("release") {
+                build.arg("--release");
+            }
+            let status = build.status().expect("cargo runs");
+            assert!(status.success(), "building the tandem binary failed");
+            profile_dir.join("tandem")
+        })
+        .clone()
+}
+
+/// A service name no other test (or test run) uses.
+pub fn unique_service(test: &str) -> String {
+    static COUNTER: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    format!("test-{test}-{}-{n}-{nanos}", std::process::id())
+}

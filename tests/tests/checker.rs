@@ -1,6 +1,8 @@
 //! The fast checker against the reference checker: never "free" where the reference says
 //! "blocked", on generated floor plans and on every real map.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use tandem::collision::{CheckerOptions, CollisionChecker};

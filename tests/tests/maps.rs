@@ -1,5 +1,7 @@
 //! Map loading per SPEC §3: orientation, thresholds, and a typed error for every defect.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
 use std::path::{Path, PathBuf};
 use tandem::map::ros::{self, MapError};
 use tandem::map::{CellState, Map};

@@ -1,6 +1,8 @@
 //! Plain RRT and the lattice search: valid plans (by the reference checker), determinism,
 //! and the right typed outcome for every kind of bad input.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
 use nalgebra::Point2;
 use std::time::Duration;
 use tandem::cases::{SamplingOptions, sample_cases};

@@ -1,9 +1,12 @@
 //! Argument parsing and dispatch of the subcommands.
 
 mod cases;
+mod load;
 mod map;
+mod monitor;
 mod plan;
 mod render;
+mod serve;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -30,6 +33,12 @@ enum Command {
     Render(render::RenderArgs),
     /// Sample deviation events on a map (the paper's protocol).
     Cases(cases::CasesArgs),
+    /// Run the planner daemon (iceoryx2 service) on a map.
+    Serve(serve::ServeArgs),
+    /// Send deviation events to a running service and measure latency.
+    Load(load::LoadArgs),
+    /// Run the fail-safe deadline monitor as its own process.
+    Monitor(monitor::MonitorArgs),
     /// Generated floor plans.
     #[command(subcommand)]
     Map(map::MapCommand),
@@ -41,6 +50,9 @@ pub fn run() -> Result<ExitCode> {
         Command::Render(args) => render::run(args),
         Command::Cases(args) => cases::run(args),
         Command::Map(cmd) => map::run(cmd),
+        Command::Serve(args) => serve::run(args),
+        Command::Load(args) => load::run(args),
+        Command::Monitor(args) => monitor::run(args),
     }
 }
 

@@ -39,28 +39,22 @@ pub fn run(args: RenderArgs) -> Result<ExitCode> {
     if chosen.is_empty() {
         bail!("{}: holds no plans", args.plans.display());
     }
+    // Each plan names its map; load each map once.
+    let refs: Vec<MapRef> = chosen
+        .iter()
+        .map(|r| match (&args.map, &r.map) {
+            (Some(p), _) => Ok(MapRef::File(p.clone())),
+            (None, Some(label)) => MapRef::parse(label),
+            (None, None) => Ok(MapRef::default_generated()),
+        })
+        .collect::<Result<_, _>>()?;
     let mut maps: HashMap<String, Map> = HashMap::new();
-    for r in &chosen {
-        let map_ref = match (&args.map, &r.map) {
-            (Some(p), _) => MapRef::File(p.clone()),
-            (None, Some(label)) => MapRef::parse(label)?,
-            (None, None) => MapRef::default_generated(),
-        };
-        if !maps.contains_key(&map_ref.label()) {
-            maps.insert(map_ref.label(), super::load_map(&map_ref)?);
+    for map_ref in &refs {
+        if let std::collections::hash_map::Entry::Vacant(slot) = maps.entry(map_ref.label()) {
+            slot.insert(super::load_map(map_ref)?);
         }
     }
-    let pairs: Vec<_> = chosen
-        .iter()
-        .map(|r| {
-            let label = match (&args.map, &r.map) {
-                (Some(p), _) => MapRef::File(p.clone()).label(),
-                (None, Some(l)) => MapRef::parse(l).map(|m| m.label()).unwrap_or_default(),
-                (None, None) => MapRef::default_generated().label(),
-            };
-            (*r, &maps[&label])
-        })
-        .collect();
+    let pairs: Vec<_> = chosen.iter().zip(&refs).map(|(r, m)| (*r, &maps[&m.label()])).collect();
     let options = RenderOptions { columns: if pairs.len() == 1 { 1 } else { 3 }, ..Default::default() };
     write_picture(&pairs, &options, &args.out)?;
     eprintln!("wrote {}", args.out.display());

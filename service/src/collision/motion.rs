@@ -66,7 +66,7 @@ impl<'a> MotionChecker<'a> {
         let mut c = from_clearance;
         loop {
             t += (c + m - slack) / total;
-            if !(t < 1.0) {
+            if t >= 1.0 || t.is_nan() {
                 return self.state_clearance(to);
             }
             c = self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta))?;

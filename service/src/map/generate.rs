@@ -304,9 +304,8 @@ fn add_scan_noise(map: &mut Map, rng: &mut ChaCha8Rng, level: f64) {
                 continue;
             }
             let near_wall = [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|(dx, dy)| before.cell(ix + dx, iy + dy) == CellState::Occupied);
-            if near_wall && rng.random_bool(0.25 * level) {
-                map.set_cell(ix, iy, CellState::Occupied);
-            } else if rng.random_bool(0.0015 * level) {
+            let p = if near_wall { 0.25 * level } else { 0.0015 * level };
+            if rng.random_bool(p) {
                 map.set_cell(ix, iy, CellState::Occupied);
             }
         }

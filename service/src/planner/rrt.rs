@@ -115,7 +115,7 @@ pub fn search(
 
     let mut iterations = 0u64;
     while iterations < budget.max_iterations {
-        if iterations % 16 == 0 && start.elapsed() >= budget.time {
+        if iterations.is_multiple_of(16) && start.elapsed() >= budget.time {
             let n = nodes.len() as u64;
             return finish(PlanOutcome::NoPlan { reason: NoPlanReason::TimeBudget }, &motion, iterations, n);
         }

@@ -1,0 +1,113 @@
+//! Packing samples into the training graph's input tensors.
+//!
+//! A batch holds samples with the same number of path vertices T (candle has no packed
+//! sequences); tensors are time-major (`[T, B, ·]`) so that each LSTM step reads one
+//! contiguous slice.
+
+use crate::config::{GuidanceNetConfig, InputConventions, STEP_INPUTS};
+use crate::features::encode_theta0;
+use candle_core::{Device, Result, Tensor};
+
+/// An input image, as stored in a dataset (u8) or as built by the service (f32 in [0, 1]).
+#[derive(Debug, Clone, Copy)]
+pub enum ImageRef<'a> {
+    /// 0 free … 255 blocked.
+    U8(&'a [u8]),
+    /// 0.0 free … 1.0 blocked.
+    F32(&'a [f32]),
+}
+
+impl ImageRef<'_> {
+    fn get(&self, i: usize) -> f32 {
+        match self {
+            ImageRef::U8(v) => v.get(i).map_or(1.0, |&x| f32::from(x) / 255.0),
+            ImageRef::F32(v) => v.get(i).copied().unwrap_or(1.0),
+        }
+    }
+}
+
+/// One sample already in network units (positions encoded, targets as (cos, sin) of Δθ).
+#[derive(Debug, Clone)]
+pub struct EncodedItem<'a> {
+    /// The egocentric image (`image_side²` values).
+    pub image: ImageRef<'a>,
+    /// World θ0 (only used when the θ0 slot holds the world heading).
+    pub theta0: f64,
+    /// Positions p_h(t) in the egocentric frame, divided by the position scale.
+    pub positions: Vec<[f32; 2]>,
+    /// Targets (cos, sin) of θ(t) − θ0; empty for inference.
+    pub targets: Vec<[f32; 2]>,
+}
+
+/// Input tensors of one batch.
+#[derive(Debug)]
+pub struct Batch {
+    /// im2col of the cropped images for conv1: `[k², B·h1·h1]`.
+    pub cols1: Tensor,
+    /// Per-step inputs `[T, B, 4]`: θ0 encoding, encoded position.
+    pub steps: Tensor,
+    /// Targets `[T, B, 2]` (zeros when the items had none).
+    pub targets: Tensor,
+    /// Batch size.
+    pub b: usize,
+    /// Steps.
+    pub t: usize,
+}
+
+impl Batch {
+    /// Packs items that all have `t` positions (and `t` targets, or none).
+    pub fn new(
+        items: &[EncodedItem<'_>],
+        cfg: &GuidanceNetConfig,
+        conv: &InputConventions,
+        device: &Device,
+    ) -> Result<Self> {
+        let b = items.len();
+        let t = items.first().map_or(0, |i| i.positions.len());
+        if b == 0 || t == 0 || items.iter().any(|i| i.positions.len() != t) {
+            candle_core::bail!("batch: needs ≥ 1 item, all with the same T ≥ 1");
+        }
+        let k = cfg.kernel;
+        let side = cfg.image_side;
+        let off = cfg.crop_offset();
+        let h1 = cfg.conv1_side();
+        let plane = h1 * h1;
+        let mut cols1 = vec![0f32; k * k * b * plane];
+        for ky in 0..k {
+            for kx in 0..k {
+                let row = &mut cols1[(ky * k + kx) * b * plane..][..b * plane];
+                for (bi, item) in items.iter().enumerate() {
+                    for y in 0..h1 {
+                        for x in 0..h1 {
+                            let src = (off + y + ky) * side + off + x + kx;
+                            row[bi * plane + y * h1 + x] = item.image.get(src);
+                        }
+                    }
+                }
+            }
+        }
+        let mut steps = vec![0f32; t * b * STEP_INPUTS];
+        let mut targets = vec![0f32; t * b * 2];
+        for (bi, item) in items.iter().enumerate() {
+            let th = encode_theta0(item.theta0, conv);
+            for ti in 0..t {
+                let s = &mut steps[(ti * b + bi) * STEP_INPUTS..][..STEP_INPUTS];
+                s[0] = th[0];
+                s[1] = th[1];
+                s[2] = item.positions[ti][0];
+                s[3] = item.positions[ti][1];
+                if let Some(tg) = item.targets.get(ti) {
+                    targets[(ti * b + bi) * 2] = tg[0];
+                    targets[(ti * b + bi) * 2 + 1] = tg[1];
+                }
+            }
+        }
+        Ok(Self {
+            cols1: Tensor::from_vec(cols1, (k * k, b * plane), device)?,
+            steps: Tensor::from_vec(steps, (t, b, STEP_INPUTS), device)?,
+            targets: Tensor::from_vec(targets, (t, b, 2), device)?,
+            b,
+            t,
+        })
+    }
+}

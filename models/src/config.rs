@@ -1,0 +1,292 @@
+//! Hyper-parameters of GuidanceNet and the conventions that turn a query into its inputs.
+//!
+//! Both structs are serialised into every `model.json`, so that whoever loads a model
+//! (the service, an evaluation tool) rebuilds the inputs exactly as they were during training.
+
+use serde::{Deserialize, Serialize};
+
+/// Architecture of GuidanceNet (SPEC §8). `Default` is the paper's network.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuidanceNetConfig {
+    /// Side of the square input image, in pixels.
+    pub image_side: usize,
+    /// Filters of the first 3×3 convolution.
+    pub conv1_filters: usize,
+    /// Filters of the second 3×3 convolution.
+    pub conv2_filters: usize,
+    /// Kernel side of both convolutions (stride 1, no padding).
+    pub kernel: usize,
+    /// Side (and stride) of the one max-pool layer.
+    pub pool: usize,
+    /// Hidden size of each direction of the bidirectional LSTM.
+    pub lstm_hidden: usize,
+    /// Largest number of path vertices a query may have (SPEC §5: 64 points).
+    pub max_steps: usize,
+}
+
+impl Default for GuidanceNetConfig {
+    fn default() -> Self {
+        Self {
+            image_side: 30,
+            conv1_filters: 32,
+            conv2_filters: 64,
+            kernel: 3,
+            pool: 4,
+            lstm_hidden: 64,
+            max_steps: 64,
+        }
+    }
+}
+
+/// Per-step inputs beside the image features: θ0 encoding (2) and the position (2).
+pub const STEP_INPUTS: usize = 4;
+/// Outputs per step: (cos, sin) of θ(t) − θ0.
+pub const STEP_OUTPUTS: usize = 2;
+
+/// Why a [`GuidanceNetConfig`] cannot describe a network.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// A size that must be positive is zero.
+    #[error("network config: `{0}` must be > 0")]
+    Zero(&'static str),
+    /// The image is too small for two convolutions and one pooling window.
+    #[error(
+        "network config: image_side {side} is too small for two {kernel}×{kernel} convolutions and a {pool}×{pool} pool"
+    )]
+    ImageTooSmall {
+        /// Configured image side.
+        side: usize,
+        /// Configured kernel.
+        kernel: usize,
+        /// Configured pool.
+        pool: usize,
+    },
+}
+
+impl GuidanceNetConfig {
+    /// Checks that every size is usable; call before building or loading a network.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (name, v) in [
+            ("image_side", self.image_side),
+            ("conv1_filters", self.conv1_filters),
+            ("conv2_filters", self.conv2_filters),
+            ("kernel", self.kernel),
+            ("pool", self.pool),
+            ("lstm_hidden", self.lstm_hidden),
+            ("max_steps", self.max_steps),
+        ] {
+            if v == 0 {
+                return Err(ConfigError::Zero(name));
+            }
+        }
+        let shrink = 2 * (self.kernel - 1);
+        if self.image_side < shrink + self.pool {
+            return Err(ConfigError::ImageTooSmall {
+                side: self.image_side,
+                kernel: self.kernel,
+                pool: self.pool,
+            });
+        }
+        Ok(())
+    }
+
+    /// Side of conv2's output over the full image (30 → 26 for the paper).
+    pub fn conv2_full_side(&self) -> usize {
+        self.image_side + 2 - 2 * self.kernel
+    }
+
+    /// Side of the pooled feature map (26 → 6 for the paper).
+    pub fn pooled_side(&self) -> usize {
+        self.conv2_full_side() / self.pool
+    }
+
+    /// Side of the conv2 output region that the pool covers (24 for the paper).
+    ///
+    /// The pool windows tile a centred square of conv2's output; the remainder
+    /// (2 for the paper) is split evenly between both sides. This is equivalent to
+    /// cropping the *image* to [`Self::crop_side`] at [`Self::crop_offset`] first, which
+    /// is what both the training graph and the fast path do: no work is spent on
+    /// pixels that cannot reach the features.
+    pub fn pooled_region_side(&self) -> usize {
+        self.pooled_side() * self.pool
+    }
+
+    /// Offset of the effective image crop (1 for the paper: rows/cols 1..29 of 30).
+    pub fn crop_offset(&self) -> usize {
+        (self.conv2_full_side() - self.pooled_region_side()) / 2
+    }
+
+    /// Side of the effective image crop (28 for the paper).
+    pub fn crop_side(&self) -> usize {
+        self.pooled_region_side() + 2 * (self.kernel - 1)
+    }
+
+    /// Side of conv1's output over the crop (26 for the paper).
+    pub fn conv1_side(&self) -> usize {
+        self.crop_side() + 1 - self.kernel
+    }
+
+    /// Length of the image feature vector f (64·6·6 = 2304 for the paper).
+    pub fn feature_len(&self) -> usize {
+        self.conv2_filters * self.pooled_side() * self.pooled_side()
+    }
+
+    /// Width of the LSTM input z_t = [f, θ0 encoding, p_h(t)] (2308 for the paper).
+    pub fn lstm_input_len(&self) -> usize {
+        self.feature_len() + STEP_INPUTS
+    }
+
+    /// Whether conv2 runs as Winograd F(2×2, 3×3) (3×3 kernel, even output side), else
+    /// as im2col + gemm. Both compute the same function.
+    pub fn uses_winograd(&self) -> bool {
+        self.kernel == 3 && self.pooled_region_side().is_multiple_of(2)
+    }
+
+    /// Number of pixels of one input image.
+    pub fn image_len(&self) -> usize {
+        self.image_side * self.image_side
+    }
+}
+
+/// Frame in which the image and the positions are expressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// Origin at the human's start p_h(0); +x along θ0 (towards the robot), +y to its left.
+    Egocentric,
+}
+
+/// How the per-step θ0 input is filled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Theta0Input {
+    /// (cos, sin) of θ0 in the egocentric frame, i.e. always (1, 0): the frame is already
+    /// rotated by θ0, so the world heading carries no information about the geometry,
+    /// and leaving it out keeps the network rotation-invariant (unseen maps may be
+    /// oriented differently). The slot stays so that z_t has the paper's shape.
+    Egocentric,
+    /// (cos θ0, sin θ0) of the world-frame θ0.
+    World,
+}
+
+/// Encoding of the orientation targets and outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AngleEncoding {
+    /// (cos, sin) of θ(t) − θ0. Raw angles stall on the ±π wrap-around; this does not.
+    CosSinRelative,
+}
+
+/// How a world-frame query becomes network inputs. Stored in `model.json` and in the
+/// dataset manifest; the service must build its inputs with exactly these values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputConventions {
+    /// Side of the image in pixels (must equal [`GuidanceNetConfig::image_side`]).
+    pub image_side_px: usize,
+    /// Size of one pixel in metres. 1 m/px × 30 px gives the paper's 30 × 30 m crop.
+    pub pixel_size_m: f64,
+    /// Each pixel is the blocked fraction of `supersample × supersample` point samples
+    /// spread evenly over the pixel, so that walls thinner than a pixel still show.
+    pub supersample: usize,
+    /// Frame of the image and of the positions.
+    pub frame: Frame,
+    /// Positions (in the frame, metres) are divided by this before entering the network,
+    /// so that they are O(1) beside the CNN features.
+    pub position_scale_m: f64,
+    /// What the θ0 slot of z_t holds.
+    pub theta0_input: Theta0Input,
+    /// Encoding of the orientation outputs.
+    pub angle_encoding: AngleEncoding,
+}
+
+impl Default for InputConventions {
+    fn default() -> Self {
+        Self {
+            image_side_px: 30,
+            pixel_size_m: 1.0,
+            supersample: 4,
+            frame: Frame::Egocentric,
+            position_scale_m: 5.0,
+            theta0_input: Theta0Input::Egocentric,
+            angle_encoding: AngleEncoding::CosSinRelative,
+        }
+    }
+}
+
+/// Why a set of [`InputConventions`] is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConventionsError {
+    /// A length or scale is zero, negative or not finite.
+    #[error("input conventions: `{name}` must be finite and > 0 (got {value})")]
+    NotPositive {
+        /// Field name.
+        name: &'static str,
+        /// Offending value.
+        value: f64,
+    },
+    /// The image side disagrees with the network's.
+    #[error(
+        "input conventions: image_side_px {conventions} differs from the network's image_side {network}"
+    )]
+    SideMismatch {
+        /// Side in the conventions.
+        conventions: usize,
+        /// Side in the network config.
+        network: usize,
+    },
+}
+
+impl InputConventions {
+    /// Checks the values, and that they fit `net`.
+    pub fn validate(&self, net: &GuidanceNetConfig) -> Result<(), ConventionsError> {
+        for (name, value) in [
+            ("image_side_px", self.image_side_px as f64),
+            ("pixel_size_m", self.pixel_size_m),
+            ("supersample", self.supersample as f64),
+            ("position_scale_m", self.position_scale_m),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConventionsError::NotPositive { name, value });
+            }
+        }
+        if self.image_side_px != net.image_side {
+            return Err(ConventionsError::SideMismatch {
+                conventions: self.image_side_px,
+                network: net.image_side,
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_shapes() {
+        let c = GuidanceNetConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.conv2_full_side(), 26);
+        assert_eq!(c.pooled_side(), 6);
+        assert_eq!(c.crop_offset(), 1);
+        assert_eq!(c.crop_side(), 28);
+        assert_eq!(c.conv1_side(), 26);
+        assert_eq!(c.feature_len(), 2304);
+        InputConventions::default().validate(&c).unwrap();
+    }
+
+    #[test]
+    fn rejects_tiny_image() {
+        let c = GuidanceNetConfig {
+            image_side: 7,
+            ..Default::default()
+        };
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::ImageTooSmall { .. })
+        ));
+    }
+}

@@ -1,0 +1,538 @@
+//! The on-disk training set: a directory with `manifest.json` and safetensors shards.
+//!
+//! Each shard `shard-NNNNN.safetensors` holds N samples as five tensors:
+//!
+//! | name | dtype | shape | meaning |
+//! |---|---|---|---|
+//! | `images` | U8 | `[N, side, side]` | egocentric image, 0 free … 255 blocked (see [`crate::features`]) |
+//! | `theta0` | F32 | `[N]` | world θ0, radians |
+//! | `path_len` | U32 | `[N]` | vertices of each path, 1..=max_steps |
+//! | `paths` | F32 | `[N, max_steps, 2]` | p_h(t) in the egocentric frame, **metres** (not scaled), zero-padded |
+//! | `labels` | F32 | `[N, max_steps]` | world θ at each vertex, unwrapped, zero-padded |
+//!
+//! Positions are stored unscaled so that the position scale stays a model choice; images
+//! are stored already rendered, so the pixel size and frame are fixed by the manifest's
+//! input conventions.
+
+use crate::config::InputConventions;
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// File name of the manifest.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// Value of [`Manifest::format`] written by this crate.
+pub const DATASET_FORMAT: &str = "tandem-guidance-dataset/1";
+
+/// One training sample (plain data, as stored in a shard).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Egocentric image, `side²` values, 0 free … 255 blocked.
+    pub image: Vec<u8>,
+    /// World θ0, radians.
+    pub theta0: f32,
+    /// Human positions p_h(t) in the egocentric frame, metres; `path[0]` is (0, 0).
+    pub path: Vec<[f32; 2]>,
+    /// World θ at each vertex, unwrapped; `labels.len() == path.len()`.
+    pub labels: Vec<f32>,
+}
+
+impl Sample {
+    /// Builds a sample from a world-frame query and its labels (SPEC §9), converting the
+    /// path to the egocentric frame (metres).
+    pub fn from_world(
+        image: Vec<u8>,
+        theta0: f64,
+        world_path: &[[f64; 2]],
+        labels: &[f64],
+    ) -> Self {
+        let (s, c) = theta0.sin_cos();
+        let origin = world_path.first().copied().unwrap_or([0.0, 0.0]);
+        let path = world_path
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
+                [(c * dx + s * dy) as f32, (-s * dx + c * dy) as f32]
+            })
+            .collect();
+        Self {
+            image,
+            theta0: theta0 as f32,
+            path,
+            labels: labels.iter().map(|&l| l as f32).collect(),
+        }
+    }
+
+    /// Checks the sample against the image side and the step limit.
+    pub fn validate(&self, side: usize, max_steps: usize) -> Result<(), SampleError> {
+        if self.image.len() != side * side {
+            return Err(SampleError::ImageSize {
+                found: self.image.len(),
+                expected: side * side,
+            });
+        }
+        if self.path.is_empty() {
+            return Err(SampleError::EmptyPath);
+        }
+        if self.path.len() > max_steps {
+            return Err(SampleError::TooLong {
+                len: self.path.len(),
+                max: max_steps,
+            });
+        }
+        if self.labels.len() != self.path.len() {
+            return Err(SampleError::LabelCount {
+                labels: self.labels.len(),
+                vertices: self.path.len(),
+            });
+        }
+        let finite = self.theta0.is_finite()
+            && self.path.iter().flatten().all(|v| v.is_finite())
+            && self.labels.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(SampleError::NotFinite);
+        }
+        Ok(())
+    }
+}
+
+/// Why a sample is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SampleError {
+    /// Image of the wrong size.
+    #[error("image has {found} pixels, expected {expected}")]
+    ImageSize {
+        /// Pixels found.
+        found: usize,
+        /// Pixels expected.
+        expected: usize,
+    },
+    /// No vertex.
+    #[error("path is empty")]
+    EmptyPath,
+    /// Too many vertices.
+    #[error("path has {len} vertices, at most {max} allowed")]
+    TooLong {
+        /// Vertices.
+        len: usize,
+        /// Limit.
+        max: usize,
+    },
+    /// Labels and vertices differ in number.
+    #[error("{labels} labels for {vertices} vertices")]
+    LabelCount {
+        /// Labels.
+        labels: usize,
+        /// Vertices.
+        vertices: usize,
+    },
+    /// NaN or infinity.
+    #[error("a value is not finite")]
+    NotFinite,
+}
+
+/// One entry of [`Manifest::shards`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardInfo {
+    /// File name, relative to the dataset directory.
+    pub file: String,
+    /// Samples in the shard.
+    pub samples: usize,
+}
+
+/// Contents of `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always [`DATASET_FORMAT`].
+    pub format: String,
+    /// Maps the samples were cut from (paths or names).
+    pub maps: Vec<String>,
+    /// Total number of samples.
+    pub num_samples: usize,
+    /// Free-form counts (e.g. crops, initial configurations, paths per configuration).
+    pub counts: BTreeMap<String, u64>,
+    /// Seed of the generator.
+    pub seed: u64,
+    /// The system footprint used for labelling (SPEC §4), as the planner serialises it.
+    pub footprint: serde_json::Value,
+    /// Name of the planner that produced the labels.
+    pub label_planner: String,
+    /// How the images were rendered.
+    pub input_conventions: InputConventions,
+    /// Padded length of `paths` and `labels`.
+    pub max_steps: usize,
+    /// The shards, in order.
+    pub shards: Vec<ShardInfo>,
+}
+
+/// What the writer needs to know up front; the rest of the manifest it fills in.
+#[derive(Debug, Clone)]
+pub struct DatasetInfo {
+    /// See [`Manifest::maps`].
+    pub maps: Vec<String>,
+    /// See [`Manifest::counts`].
+    pub counts: BTreeMap<String, u64>,
+    /// See [`Manifest::seed`].
+    pub seed: u64,
+    /// See [`Manifest::footprint`].
+    pub footprint: serde_json::Value,
+    /// See [`Manifest::label_planner`].
+    pub label_planner: String,
+    /// See [`Manifest::input_conventions`].
+    pub input_conventions: InputConventions,
+    /// See [`Manifest::max_steps`].
+    pub max_steps: usize,
+}
+
+/// Why reading or writing a dataset failed. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// I/O failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The manifest is not valid JSON for a [`Manifest`].
+    #[error("{}: not a valid dataset manifest: {source}", path.display())]
+    Manifest {
+        /// The file.
+        path: PathBuf,
+        /// The JSON error.
+        source: serde_json::Error,
+    },
+    /// The manifest names another format.
+    #[error("{}: format {found:?}, expected {DATASET_FORMAT:?}", path.display())]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// The format it names.
+        found: String,
+    },
+    /// A shard is not a readable safetensors file.
+    #[error("{}: corrupt or truncated safetensors file: {source}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// The parser's error.
+        source: safetensors::SafeTensorError,
+    },
+    /// A shard's tensor is missing or has the wrong dtype or shape.
+    #[error("{}: tensor `{name}`: {problem}", path.display())]
+    Tensor {
+        /// The file.
+        path: PathBuf,
+        /// Tensor name.
+        name: &'static str,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A sample is invalid.
+    #[error("{}: sample {index}: {source}", path.display())]
+    Sample {
+        /// The shard (or the dataset directory, when writing).
+        path: PathBuf,
+        /// Index within the shard (or overall, when writing).
+        index: usize,
+        /// What is wrong.
+        source: SampleError,
+    },
+    /// The manifest's counts disagree with the shards.
+    #[error("{}: manifest says {expected} samples, shards hold {found}", path.display())]
+    Count {
+        /// The manifest.
+        path: PathBuf,
+        /// Count in the manifest.
+        expected: usize,
+        /// Count found.
+        found: usize,
+    },
+    /// Serialising failed.
+    #[error("{}: cannot serialise: {reason}", path.display())]
+    Serialise {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
+}
+
+/// Writes samples into shards of at most `shard_size` samples, then the manifest.
+#[derive(Debug)]
+pub struct ShardWriter {
+    dir: PathBuf,
+    info: DatasetInfo,
+    shard_size: usize,
+    pending: Vec<Sample>,
+    shards: Vec<ShardInfo>,
+    written: usize,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl ShardWriter {
+    /// Creates `dir` (if needed) for a new dataset.
+    pub fn create(dir: &Path, info: DatasetInfo, shard_size: usize) -> Result<Self, DatasetError> {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            info,
+            shard_size: shard_size.max(1),
+            pending: Vec::new(),
+            shards: Vec::new(),
+            written: 0,
+        })
+    }
+
+    /// Adds one sample, writing a shard when `shard_size` are pending.
+    pub fn push(&mut self, sample: Sample) -> Result<(), DatasetError> {
+        let side = self.info.input_conventions.image_side_px;
+        sample
+            .validate(side, self.info.max_steps)
+            .map_err(|source| DatasetError::Sample {
+                path: self.dir.clone(),
+                index: self.written + self.pending.len(),
+                source,
+            })?;
+        self.pending.push(sample);
+        if self.pending.len() >= self.shard_size {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), DatasetError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let file = format!("shard-{:05}.safetensors", self.shards.len());
+        let path = self.dir.join(&file);
+        let n = self.pending.len();
+        let side = self.info.input_conventions.image_side_px;
+        let m = self.info.max_steps;
+        let mut images = Vec::with_capacity(n * side * side);
+        let mut theta0 = Vec::with_capacity(n * 4);
+        let mut lens = Vec::with_capacity(n * 4);
+        let mut paths = vec![0f32; n * m * 2];
+        let mut labels = vec![0f32; n * m];
+        for (i, s) in self.pending.iter().enumerate() {
+            images.extend_from_slice(&s.image);
+            theta0.extend_from_slice(&s.theta0.to_le_bytes());
+            lens.extend_from_slice(&(s.path.len() as u32).to_le_bytes());
+            for (t, p) in s.path.iter().enumerate() {
+                paths[(i * m + t) * 2] = p[0];
+                paths[(i * m + t) * 2 + 1] = p[1];
+            }
+            labels[i * m..i * m + s.labels.len()].copy_from_slice(&s.labels);
+        }
+        let paths: Vec<u8> = paths.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let labels: Vec<u8> = labels.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let ser = |e: safetensors::SafeTensorError| DatasetError::Serialise {
+            path: path.clone(),
+            reason: e.to_string(),
+        };
+        let views = vec![
+            (
+                "images",
+                TensorView::new(Dtype::U8, vec![n, side, side], &images).map_err(ser)?,
+            ),
+            (
+                "theta0",
+                TensorView::new(Dtype::F32, vec![n], &theta0).map_err(ser)?,
+            ),
+            (
+                "path_len",
+                TensorView::new(Dtype::U32, vec![n], &lens).map_err(ser)?,
+            ),
+            (
+                "paths",
+                TensorView::new(Dtype::F32, vec![n, m, 2], &paths).map_err(ser)?,
+            ),
+            (
+                "labels",
+                TensorView::new(Dtype::F32, vec![n, m], &labels).map_err(ser)?,
+            ),
+        ];
+        let buf = safetensors::serialize(views, None).map_err(ser)?;
+        std::fs::write(&path, buf).map_err(io(&path))?;
+        self.shards.push(ShardInfo { file, samples: n });
+        self.written += n;
+        self.pending.clear();
+        Ok(())
+    }
+
+    /// Writes the last shard and `manifest.json`; returns the manifest.
+    pub fn finish(mut self) -> Result<Manifest, DatasetError> {
+        self.flush()?;
+        let info = self.info;
+        let manifest = Manifest {
+            format: DATASET_FORMAT.to_string(),
+            maps: info.maps,
+            num_samples: self.written,
+            counts: info.counts,
+            seed: info.seed,
+            footprint: info.footprint,
+            label_planner: info.label_planner,
+            input_conventions: info.input_conventions,
+            max_steps: info.max_steps,
+            shards: self.shards,
+        };
+        let path = self.dir.join(MANIFEST_FILE);
+        let json =
+            serde_json::to_string_pretty(&manifest).map_err(|e| DatasetError::Serialise {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?;
+        std::fs::write(&path, json).map_err(io(&path))?;
+        Ok(manifest)
+    }
+}
+
+/// Reads `manifest.json` alone.
+pub fn read_manifest(dir: &Path) -> Result<Manifest, DatasetError> {
+    let path = dir.join(MANIFEST_FILE);
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    let manifest: Manifest =
+        serde_json::from_slice(&bytes).map_err(|source| DatasetError::Manifest {
+            path: path.clone(),
+            source,
+        })?;
+    if manifest.format != DATASET_FORMAT {
+        return Err(DatasetError::Format {
+            path,
+            found: manifest.format,
+        });
+    }
+    Ok(manifest)
+}
+
+/// Loads every shard of the dataset in `dir` into memory, checking every sample.
+pub fn read_dataset(dir: &Path) -> Result<(Manifest, Vec<Sample>), DatasetError> {
+    let manifest = read_manifest(dir)?;
+    let mut samples = Vec::with_capacity(manifest.num_samples);
+    for shard in &manifest.shards {
+        let path = dir.join(&shard.file);
+        let got = read_shard(&path, &manifest)?;
+        if got.len() != shard.samples {
+            return Err(DatasetError::Count {
+                path,
+                expected: shard.samples,
+                found: got.len(),
+            });
+        }
+        samples.extend(got);
+    }
+    if samples.len() != manifest.num_samples {
+        return Err(DatasetError::Count {
+            path: dir.join(MANIFEST_FILE),
+            expected: manifest.num_samples,
+            found: samples.len(),
+        });
+    }
+    Ok((manifest, samples))
+}
+
+fn tensor<'a>(
+    st: &'a SafeTensors<'a>,
+    path: &Path,
+    name: &'static str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<&'a [u8], DatasetError> {
+    let bad = |problem: String| DatasetError::Tensor {
+        path: path.to_path_buf(),
+        name,
+        problem,
+    };
+    let view = st.tensor(name).map_err(|_| bad("missing".to_string()))?;
+    if view.dtype() != dtype || view.shape() != shape {
+        return Err(bad(format!(
+            "is {:?} {:?}, expected {dtype:?} {shape:?}",
+            view.dtype(),
+            view.shape()
+        )));
+    }
+    Ok(view.data())
+}
+
+fn f32s(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|source| DatasetError::Corrupt {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let n = st
+        .tensor("theta0")
+        .map_err(|_| DatasetError::Tensor {
+            path: path.to_path_buf(),
+            name: "theta0",
+            problem: "missing".into(),
+        })?
+        .shape()
+        .first()
+        .copied()
+        .unwrap_or(0);
+    let side = manifest.input_conventions.image_side_px;
+    let m = manifest.max_steps;
+    let images = tensor(&st, path, "images", Dtype::U8, &[n, side, side])?;
+    let theta0 = f32s(tensor(&st, path, "theta0", Dtype::F32, &[n])?);
+    let lens: Vec<u32> = tensor(&st, path, "path_len", Dtype::U32, &[n])?
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let paths = f32s(tensor(&st, path, "paths", Dtype::F32, &[n, m, 2])?);
+    let labels = f32s(tensor(&st, path, "labels", Dtype::F32, &[n, m])?);
+    let mut out = Vec::with_capacity(n);
+    for (i, ((image, &th), &len)) in images
+        .chunks_exact(side * side)
+        .zip(&theta0)
+        .zip(&lens)
+        .enumerate()
+    {
+        let len = len as usize;
+        if len == 0 || len > m {
+            let source = if len == 0 {
+                SampleError::EmptyPath
+            } else {
+                SampleError::TooLong { len, max: m }
+            };
+            return Err(DatasetError::Sample {
+                path: path.to_path_buf(),
+                index: i,
+                source,
+            });
+        }
+        let sample = Sample {
+            image: image.to_vec(),
+            theta0: th,
+            path: paths[i * m * 2..(i * m + len) * 2]
+                .chunks_exact(2)
+                .map(|c| [c[0], c[1]])
+                .collect(),
+            labels: labels[i * m..i * m + len].to_vec(),
+        };
+        sample
+            .validate(side, m)
+            .map_err(|source| DatasetError::Sample {
+                path: path.to_path_buf(),
+                index: i,
+                source,
+            })?;
+        out.push(sample);
+    }
+    Ok(out)
+}

@@ -1,0 +1,157 @@
+//! Turning a world-frame query into network inputs, and network outputs back into world θ.
+//!
+//! Independent of any map type: the caller passes occupancy as a closure.
+//!
+//! **Egocentric frame.** Origin at the human's start p_h(0); +x' along θ0 (from the human
+//! towards the robot), +y' 90° counter-clockwise from it (the human's left when facing the
+//! robot). A world point p maps to p' = R(−θ0)·(p − p_h(0)).
+//!
+//! **Image layout.** Row-major, `side × side`, like a map picture viewed with the robot
+//! straight to the right of the centre: column index grows with x' (column 0 is behind),
+//! row index grows with *decreasing* y' (row 0 is the far left). The centre of pixel (r, c) is
+//! x' = (c + ½ − side/2)·px, y' = (side/2 − r − ½)·px, so p_h(0) sits at the image centre.
+
+use crate::config::{InputConventions, Theta0Input};
+use std::f64::consts::PI;
+
+/// Samples world-frame occupancy into the egocentric image (see the module docs for layout).
+///
+/// `occupancy(x, y)` is queried at world points and must return 1.0 for blocked, 0.0 for
+/// free (values are clamped to [0, 1]; NaN counts as blocked, because unknown blocks,
+/// SPEC §3). Each pixel is the mean over `supersample²` points spread evenly inside it.
+pub fn egocentric_image(
+    occupancy: &dyn Fn(f64, f64) -> f32,
+    origin: [f64; 2],
+    theta0: f64,
+    conv: &InputConventions,
+) -> Vec<f32> {
+    let side = conv.image_side_px;
+    let k = conv.supersample.max(1);
+    let px = conv.pixel_size_m;
+    let (s, c) = theta0.sin_cos();
+    let half = side as f64 / 2.0;
+    let inv = 1.0 / (k * k) as f32;
+    let mut image = Vec::with_capacity(side * side);
+    for r in 0..side {
+        for col in 0..side {
+            let mut sum = 0.0f32;
+            for i in 0..k {
+                let yl = (half - r as f64 - (i as f64 + 0.5) / k as f64) * px;
+                for j in 0..k {
+                    let xl = (col as f64 + (j as f64 + 0.5) / k as f64 - half) * px;
+                    let wx = origin[0] + c * xl - s * yl;
+                    let wy = origin[1] + s * xl + c * yl;
+                    let v = occupancy(wx, wy);
+                    sum += if v.is_nan() { 1.0 } else { v.clamp(0.0, 1.0) };
+                }
+            }
+            image.push(sum * inv);
+        }
+    }
+    image
+}
+
+/// Quantises an image to the dataset's u8 storage (0 free … 255 blocked).
+pub fn image_to_u8(image: &[f32]) -> Vec<u8> {
+    image
+        .iter()
+        .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect()
+}
+
+/// Inverse of [`image_to_u8`]: the values the network saw during training.
+pub fn image_from_u8(image: &[u8]) -> Vec<f32> {
+    image.iter().map(|&v| f32::from(v) / 255.0).collect()
+}
+
+/// Expresses a world-frame human path in the egocentric frame of its first vertex,
+/// divided by `position_scale_m`. An empty path gives an empty vector.
+pub fn encode_path(path: &[[f64; 2]], theta0: f64, conv: &InputConventions) -> Vec<[f32; 2]> {
+    let Some(&origin) = path.first() else {
+        return Vec::new();
+    };
+    let (s, c) = theta0.sin_cos();
+    let scale = 1.0 / conv.position_scale_m;
+    path.iter()
+        .map(|p| {
+            let dx = p[0] - origin[0];
+            let dy = p[1] - origin[1];
+            [
+                ((c * dx + s * dy) * scale) as f32,
+                ((-s * dx + c * dy) * scale) as f32,
+            ]
+        })
+        .collect()
+}
+
+/// The θ0 slot of z_t (see [`Theta0Input`]).
+pub fn encode_theta0(theta0: f64, conv: &InputConventions) -> [f32; 2] {
+    match conv.theta0_input {
+        Theta0Input::Egocentric => [1.0, 0.0],
+        Theta0Input::World => [theta0.cos() as f32, theta0.sin() as f32],
+    }
+}
+
+/// Training targets: (cos, sin) of θ(t) − θ0 for world angles `thetas`.
+pub fn encode_angles(thetas: &[f64], theta0: f64) -> Vec<[f32; 2]> {
+    thetas
+        .iter()
+        .map(|&t| {
+            let d = t - theta0;
+            [d.cos() as f32, d.sin() as f32]
+        })
+        .collect()
+}
+
+/// Wraps an angle into (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(2.0 * PI);
+    if w > PI { w - 2.0 * PI } else { w }
+}
+
+/// Unwraps a sequence of angles so that consecutive values differ by at most π (SPEC §2).
+/// The first value is kept as is.
+pub fn unwrap_angles(angles: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(angles.len());
+    for &a in angles {
+        match out.last() {
+            None => out.push(a),
+            Some(&prev) => out.push(prev + wrap_angle(a - prev)),
+        }
+    }
+    out
+}
+
+/// Decodes per-step (cos, sin) of θ(t) − θ0 into world θ, unwrapped (SPEC §2).
+///
+/// The first value is θ0 exactly (a plan must start there, SPEC §6); each later value
+/// differs from the previous one by the smallest rotation between the two predictions.
+/// A (0, 0) output decodes as Δ = 0.
+pub fn decode_angles(outputs: &[[f32; 2]], theta0: f64) -> Vec<f64> {
+    let mut out = Vec::with_capacity(outputs.len());
+    let mut prev_delta = 0.0f64;
+    for (t, o) in outputs.iter().enumerate() {
+        let delta = f64::from(o[1]).atan2(f64::from(o[0]));
+        if t == 0 {
+            out.push(theta0);
+        } else {
+            let step = wrap_angle(delta - prev_delta);
+            let last = out.last().copied().unwrap_or(theta0);
+            out.push(last + step);
+        }
+        prev_delta = if t == 0 { 0.0 } else { delta };
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_is_half_open() {
+        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-12);
+        assert!((wrap_angle(-PI) - PI).abs() < 1e-12);
+        assert!(wrap_angle(0.1).abs() - 0.1 < 1e-12);
+    }
+}

@@ -1,0 +1,81 @@
+//! Helpers shared by the integration tests: seeded synthetic samples and small configs.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
+#![allow(dead_code)]
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tandem_models::config::GuidanceNetConfig;
+use tandem_models::model_dir::{CARD_FORMAT, ModelCard, NamedWeights};
+use tandem_models::params::init_params;
+use tandem_models::{GuidanceModel, InputConventions, Sample};
+
+/// A small network so that tests run fast; shapes still exercise the crop (14 → 10 → pool 4 → 8).
+pub fn small_config() -> GuidanceNetConfig {
+    GuidanceNetConfig {
+        image_side: 14,
+        conv1_filters: 4,
+        conv2_filters: 6,
+        kernel: 3,
+        pool: 4,
+        lstm_hidden: 8,
+        max_steps: 64,
+    }
+}
+
+pub fn conventions_for(cfg: &GuidanceNetConfig) -> InputConventions {
+    InputConventions {
+        image_side_px: cfg.image_side,
+        ..Default::default()
+    }
+}
+
+pub fn card_for(cfg: &GuidanceNetConfig) -> ModelCard {
+    ModelCard {
+        format: CARD_FORMAT.to_string(),
+        architecture: cfg.clone(),
+        input_conventions: conventions_for(cfg),
+        seed: 7,
+        val_error_deg: None,
+        val_loss: None,
+        best_epoch: None,
+        training: serde_json::json!({"test": true}),
+    }
+}
+
+pub fn random_model(cfg: &GuidanceNetConfig, seed: u64) -> GuidanceModel {
+    let weights: NamedWeights = init_params(cfg, seed)
+        .into_iter()
+        .map(|(n, s, v)| (n, (s, v)))
+        .collect();
+    GuidanceModel::from_weights(card_for(cfg), weights).unwrap()
+}
+
+/// Synthetic task: a blocked blob on the left or the right of the human; the system turns
+/// away from it by 0.3 rad per metre walked. Learnable only from the image.
+pub fn synthetic_samples(n: usize, side: usize, t_choices: &[usize], seed: u64) -> Vec<Sample> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let left = rng.random_bool(0.5);
+            let mut image = vec![0u8; side * side];
+            let rows = if left {
+                0..side / 2 - 1
+            } else {
+                side / 2 + 1..side
+            };
+            for r in rows {
+                for c in side / 4..3 * side / 4 {
+                    image[r * side + c] = 255;
+                }
+            }
+            let t = t_choices[rng.random_range(0..t_choices.len())];
+            let theta0: f64 = rng.random_range(-3.0..3.0);
+            let sign = if left { -1.0 } else { 1.0 };
+            let world: Vec<[f64; 2]> = (0..t)
+                .map(|i| [i as f64 * theta0.cos(), i as f64 * theta0.sin()])
+                .collect();
+            let labels: Vec<f64> = (0..t).map(|i| theta0 + sign * 0.3 * i as f64).collect();
+            Sample::from_world(image, theta0, &world, &labels)
+        })
+        .collect()
+}

@@ -1,0 +1,87 @@
+//! The dataset format: write → read round trip, and typed errors that name the file.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
+
+mod common;
+
+use std::collections::BTreeMap;
+use tandem_models::dataset::{
+    DatasetError, DatasetInfo, MANIFEST_FILE, SampleError, read_manifest,
+};
+use tandem_models::{InputConventions, ShardWriter, read_dataset};
+
+fn info(side: usize) -> DatasetInfo {
+    DatasetInfo {
+        maps: vec!["generated:office-1".into()],
+        counts: BTreeMap::from([("crops".to_string(), 2)]),
+        seed: 42,
+        footprint: serde_json::json!({"pivot_distance": 2.2}),
+        label_planner: "rrt".into(),
+        input_conventions: InputConventions {
+            image_side_px: side,
+            ..Default::default()
+        },
+        max_steps: 64,
+    }
+}
+
+#[test]
+fn write_read_round_trip_over_several_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let samples = common::synthetic_samples(23, 14, &[1, 3, 7, 64], 3);
+    let mut w = ShardWriter::create(dir.path(), info(14), 10).unwrap();
+    for s in &samples {
+        w.push(s.clone()).unwrap();
+    }
+    let manifest = w.finish().unwrap();
+    assert_eq!(manifest.shards.len(), 3);
+    assert_eq!(manifest.num_samples, 23);
+    let (m2, back) = read_dataset(dir.path()).unwrap();
+    assert_eq!(m2, manifest);
+    assert_eq!(back, samples);
+    assert_eq!(
+        read_manifest(dir.path()).unwrap().shards[2].file,
+        "shard-00002.safetensors"
+    );
+}
+
+#[test]
+fn invalid_sample_is_refused_on_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = ShardWriter::create(dir.path(), info(14), 10).unwrap();
+    let mut s = common::synthetic_samples(1, 14, &[3], 3).remove(0);
+    s.labels.pop();
+    let err = w.push(s).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            DatasetError::Sample {
+                source: SampleError::LabelCount { .. },
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn corrupt_shard_and_bad_manifest_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = ShardWriter::create(dir.path(), info(14), 10).unwrap();
+    for s in common::synthetic_samples(5, 14, &[3], 3) {
+        w.push(s).unwrap();
+    }
+    w.finish().unwrap();
+    let shard = dir.path().join("shard-00000.safetensors");
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() - 3]).unwrap();
+    let err = read_dataset(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::Corrupt { path, .. } if path == &shard),
+        "{err}"
+    );
+    assert!(err.to_string().contains("shard-00000.safetensors"));
+    std::fs::write(dir.path().join(MANIFEST_FILE), "{").unwrap();
+    let err = read_dataset(dir.path()).unwrap_err();
+    assert!(matches!(err, DatasetError::Manifest { .. }), "{err}");
+    assert!(err.to_string().contains(MANIFEST_FILE));
+}

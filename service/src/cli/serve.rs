@@ -1,0 +1,52 @@
+//! `tandem serve`: the planner daemon on a map.
+
+use super::{FootprintArgs, build_checker, load_map};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+use tandem::daemon::{DaemonOptions, serve};
+use tandem::record::MapRef;
+
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// ROS map YAML; the built-in floor plan when absent.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Service name clients connect to.
+    #[arg(long, default_value = "tandem")]
+    service: String,
+    #[arg(long, default_value_t = DaemonOptions::default().max_clients)]
+    max_clients: usize,
+    /// Answers leave at least this long before their deadline (ms).
+    #[arg(long, default_value_t = DaemonOptions::default().response_margin.as_secs_f64() * 1e3)]
+    response_margin_ms: f64,
+    /// Cap on planning time per request (ms); by default the deadline alone decides.
+    #[arg(long)]
+    max_budget_ms: Option<f64>,
+    /// Planning threads (default: one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    #[command(flatten)]
+    footprint: FootprintArgs,
+}
+
+pub fn run(args: ServeArgs) -> Result<ExitCode> {
+    let map_ref = MapRef::from_option(args.map.as_deref());
+    let map = load_map(&map_ref)?;
+    let system = args.footprint.system()?.unwrap_or_default();
+    let checker = build_checker(&map, &system, args.footprint.margin)?;
+    let options = DaemonOptions {
+        service: args.service.clone(),
+        max_clients: args.max_clients,
+        response_margin: Duration::try_from_secs_f64(args.response_margin_ms / 1e3).context("--response-margin-ms must be ≥ 0")?,
+        max_budget: args.max_budget_ms.map(|ms| Duration::try_from_secs_f64(ms / 1e3)).transpose().context("--max-budget-ms must be ≥ 0")?,
+        workers: args.workers,
+        ..Default::default()
+    };
+    eprintln!("tandem serve: map {}, service `{}` (Ctrl-C to stop)", map_ref.label(), args.service);
+    let summary = serve(&checker, &options, &AtomicBool::new(false)).context("the planner service failed")?;
+    eprintln!("served {} requests, answered {}", summary.requests, summary.answered);
+    Ok(ExitCode::SUCCESS)
+}

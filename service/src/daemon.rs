@@ -1,0 +1,297 @@
+//! The planner daemon behind `tandem serve`: a thin adapter between the iceoryx2 transport
+//! (`tandem-client`) and the planning core, which knows nothing of it.
+//!
+//! Deadline policy:
+//! - a request that fails validation, or whose deadline has already passed, is answered
+//!   `bad_request` at once;
+//! - otherwise the planner gets the time left until `deadline − response_margin` (and no
+//!   more than the client's own budget hint); below `min_budget` it answers `no_plan` at once;
+//! - the RRT checks its clock every 16 iterations, so the answer — a plan, `infeasible` or
+//!   `no_plan` — leaves before the deadline: never late, never silent;
+//! - waiting requests are served earliest deadline first, one worker per core.
+
+use crate::collision::CollisionChecker;
+use crate::deviation::{Deviation, InputError};
+use crate::planner::{Budget, PlanOutcome, PlanResult, rrt};
+use std::collections::BinaryHeap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
+use std::time::Duration;
+use tandem_client::transport::DEFAULT_HEARTBEAT_PERIOD;
+use tandem_client::{
+    BackupPlan, DeviationEvent, ErrorReason, IncomingRequest, MonoTime, PlanStats, PlanStatus, Planner,
+    PlannerPreference, ServerEndpoint, ServerError,
+};
+use tracing::{debug, error, info, info_span, warn};
+
+/// Settings of the daemon.
+#[derive(Debug, Clone)]
+pub struct DaemonOptions {
+    /// Service name (`tandem/<service>/...` in iceoryx2).
+    pub service: String,
+    pub max_clients: usize,
+    /// The answer must leave this long before the deadline (IPC and wake-up time).
+    pub response_margin: Duration,
+    /// With less planning time than this, answer `no_plan` at once.
+    pub min_budget: Duration,
+    /// Planning time per request is capped at this, whatever the deadline allows.
+    pub max_budget: Option<Duration>,
+    /// Planning threads (default: one per core).
+    pub workers: Option<usize>,
+    pub rrt: rrt::RrtOptions,
+    pub max_iterations: u64,
+}
+
+impl Default for DaemonOptions {
+    fn default() -> Self {
+        Self {
+            service: "tandem".into(),
+            max_clients: tandem_client::transport::DEFAULT_MAX_CLIENTS,
+            response_margin: Duration::from_micros(2000),
+            min_budget: Duration::from_micros(200),
+            max_budget: None,
+            workers: None,
+            rrt: rrt::RrtOptions::default(),
+            max_iterations: Budget::default().max_iterations,
+        }
+    }
+}
+
+/// What a daemon run did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServeSummary {
+    pub requests: u64,
+    pub answered: u64,
+    pub send_failures: u64,
+}
+
+/// Serves until SIGINT/SIGTERM or until `stop` is set. The map's collision structures live
+/// in `checker`, built once by the caller.
+///
+/// The calling thread only receives: it answers malformed requests at once and queues the
+/// rest, earliest deadline first, for one planning worker per core — so a request never
+/// waits behind a whole batch.
+pub fn serve(checker: &CollisionChecker, options: &DaemonOptions, stop: &AtomicBool) -> Result<ServeSummary, ServerError> {
+    let endpoint = ServerEndpoint::builder()
+        .service(options.service.clone())
+        .max_clients(options.max_clients)
+        .handle_termination_signals(true)
+        .open()?;
+    let workers = options.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+    info!(service = %options.service, workers, "serving");
+    let queue = JobQueue::default();
+    let answered = AtomicU64::new(0);
+    let failed = AtomicU64::new(0);
+    let publisher = endpoint.heartbeat_publisher()?;
+    let mut requests = 0u64;
+    let done = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            while !done.load(Ordering::Relaxed) {
+                if let Err(e) = publisher.publish() {
+                    warn!(error = %e, "heartbeat failed");
+                }
+                std::thread::sleep(DEFAULT_HEARTBEAT_PERIOD / 2);
+            }
+        });
+        for _ in 0..workers {
+            scope.spawn(|| {
+                while let Some(request) = queue.pop() {
+                    let counter = if answer_request(checker, options, request) { &answered } else { &failed };
+                    counter.fetch_add(1, Ordering::Relaxed);
+                }
+            });
+        }
+        loop {
+            if stop.load(Ordering::Relaxed) || endpoint.termination_requested() {
+                break;
+            }
+            match endpoint.wait_for_requests(Duration::from_millis(50)) {
+                Ok(batch) => {
+                    requests += batch.len() as u64;
+                    for request in batch {
+                        queue.push(request);
+                    }
+                }
+                Err(ServerError::TerminationRequested) => break,
+                Err(e) => {
+                    // A peer that died mid-request can make one receive fail; the service
+                    // must outlive it: clean up dead peers and keep serving.
+                    error!(error = %e, "receiving requests failed");
+                    let cleaned = endpoint.cleanup_dead_peers();
+                    debug!(cleaned, "dead peers cleaned up");
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+        }
+        queue.close();
+        done.store(true, Ordering::Relaxed);
+    });
+    let summary = ServeSummary { requests, answered: answered.into_inner(), send_failures: failed.into_inner() };
+    info!(requests = summary.requests, answered = summary.answered, "shutting down");
+    endpoint.shutdown();
+    Ok(summary)
+}
+
+/// Requests waiting for a worker, earliest deadline first.
+#[derive(Default)]
+struct JobQueue {
+    state: Mutex<(BinaryHeap<Job>, bool)>,
+    ready: Condvar,
+}
+
+impl std::fmt::Debug for JobQueue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("JobQueue")
+    }
+}
+
+struct Job(IncomingRequest);
+
+impl PartialEq for Job {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.deadline() == other.0.deadline()
+    }
+}
+impl Eq for Job {}
+impl PartialOrd for Job {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Job {
+    /// Reversed: the max-heap pops the earliest deadline.
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.0.deadline().cmp(&self.0.deadline())
+    }
+}
+
+impl JobQueue {
+    fn push(&self, request: IncomingRequest) {
+        if let Ok(mut state) = self.state.lock() {
+            state.0.push(Job(request));
+            self.ready.notify_one();
+        }
+    }
+
+    /// The next request; `None` once the queue is closed and empty.
+    fn pop(&self) -> Option<IncomingRequest> {
+        let mut state = self.state.lock().ok()?;
+        loop {
+            if let Some(Job(request)) = state.0.pop() {
+                return Some(request);
+            }
+            if state.1 {
+                return None;
+            }
+            state = self.ready.wait(state).ok()?;
+        }
+    }
+
+    fn close(&self) {
+        if let Ok(mut state) = self.state.lock() {
+            state.1 = true;
+        }
+        self.ready.notify_all();
+    }
+}
+
+fn answer_request(checker: &CollisionChecker, options: &DaemonOptions, request: IncomingRequest) -> bool {
+    let id = request.request_id().0;
+    let span = info_span!("request", id, planner = tracing::field::Empty, budget_us = tracing::field::Empty);
+    let _guard = span.enter();
+    let event = match request.event() {
+        Ok(event) => event,
+        Err(e) => {
+            warn!(error = %e, "bad request");
+            return report(request.reject(e.reason()));
+        }
+    };
+    let now = MonoTime::now();
+    debug!(
+        queued_us = request.received_at().saturating_duration_since(MonoTime::from_nanos(request.raw().sent_at_ns)).as_micros() as u64,
+        waited_us = now.saturating_duration_since(request.received_at()).as_micros() as u64,
+        "received"
+    );
+    let plan = plan_event(checker, options, &event, now);
+    if plan.status == PlanStatus::BadRequest {
+        warn!(reason = ?plan.reason, "bad request");
+    }
+    report(request.respond_plan(&plan))
+}
+
+fn report(sent: Result<(), ServerError>) -> bool {
+    match sent {
+        Ok(()) => true,
+        Err(e) => {
+            error!(error = %e, "answer not delivered");
+            false
+        }
+    }
+}
+
+/// Plans one validated event under the deadline policy (pure: no transport).
+pub fn plan_event(checker: &CollisionChecker, options: &DaemonOptions, event: &DeviationEvent, now: MonoTime) -> BackupPlan {
+    let deadline = event.deadline();
+    if deadline.has_passed() || deadline <= now {
+        return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlinePassed));
+    }
+    if event.planner() == PlannerPreference::Lattice {
+        // The lattice is a yardstick with no time bound: never on the real-time path.
+        return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::Unsupported));
+    }
+    let deviation = match Deviation::from_pairs(event.theta0(), event.human_path()) {
+        Ok(d) => d,
+        Err(e) => return BackupPlan::without_path(PlanStatus::BadRequest, Some(input_reason(&e))),
+    };
+    let respond_by = MonoTime::from_nanos(deadline.as_nanos().saturating_sub(options.response_margin.as_nanos() as u64));
+    let mut budget = respond_by.saturating_duration_since(now);
+    for cap in [event.budget(), options.max_budget].into_iter().flatten() {
+        budget = budget.min(cap);
+    }
+    tracing::Span::current().record("budget_us", budget.as_micros() as u64);
+    if budget < options.min_budget {
+        warn!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
+        return BackupPlan::without_path(PlanStatus::NoPlan, None);
+    }
+    // No model is loaded in this daemon: a request for the guided planner is answered by the
+    // fallback, and says so.
+    let status_found = if event.planner() == PlannerPreference::Guided { PlanStatus::Fallback } else { PlanStatus::Ok };
+    tracing::Span::current().record("planner", "rrt");
+    let result = rrt::plan(checker, &deviation, &options.rrt, Budget { time: budget, max_iterations: options.max_iterations }, event.seed());
+    debug!(time_ms = result.stats.time_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
+    to_backup_plan(&deviation, checker, &result, Planner::Rrt, status_found)
+}
+
+fn input_reason(e: &InputError) -> ErrorReason {
+    match e {
+        InputError::NotFinite { .. } => ErrorReason::NonFinite,
+        InputError::TooManyPoints(_) => ErrorReason::PathTooLong,
+        InputError::TooFewPoints(_) | InputError::ZeroLength => ErrorReason::EmptyPath,
+    }
+}
+
+/// The wire form of a planner's result.
+pub fn to_backup_plan(deviation: &Deviation, checker: &CollisionChecker, result: &PlanResult, planner: Planner, found: PlanStatus) -> BackupPlan {
+    let status = match &result.outcome {
+        PlanOutcome::Found(_) => found,
+        PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. } => PlanStatus::Infeasible,
+        PlanOutcome::NoPlan { .. } => PlanStatus::NoPlan,
+        PlanOutcome::BadInput(_) => PlanStatus::BadRequest,
+    };
+    let mut plan = BackupPlan::without_path(status, None);
+    plan.planner = Some(planner);
+    plan.stats = PlanStats {
+        time_ms: result.stats.time_ms,
+        inference_ms: result.stats.inference_ms.unwrap_or(0.0),
+        iterations: result.stats.iterations,
+        collision_checks: result.stats.collision_checks,
+        ..PlanStats::default()
+    };
+    if let PlanOutcome::Found(p) = &result.outcome {
+        plan.waypoints = p.waypoints.iter().map(|w| (w.s, w.theta)).collect();
+        plan.robot_path = p.robot_path(deviation, checker.system()).iter().map(|r| [r.x, r.y]).collect();
+        plan.theta_at_vertices = p.theta_at_vertices(deviation);
+    }
+    plan
+}
