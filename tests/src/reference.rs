@@ -97,8 +97,10 @@ impl<'a> ReferenceChecker<'a> {
                 return Err(Violation::TurnRate { segment: k, rate: dtheta.abs() / ds });
             }
         }
-        let lever = self.system.pivot_distance + self.system.robot_radius.max(0.5 * self.system.table_width);
-        let lever = lever.max((0.5 * self.system.pivot_distance + 0.5 * self.system.table_length).hypot(0.5 * self.system.table_width));
+        // The farthest footprint point from the human's pivot: how far a point moves per radian.
+        let sys = &self.system;
+        let table_corner = (0.5 * sys.pivot_distance + 0.5 * sys.table_length).hypot(0.5 * sys.table_width);
+        let lever = (sys.pivot_distance + sys.robot_radius).max(table_corner).max(sys.human_radius);
         for w in waypoints.windows(2) {
             let (ds, dtheta) = (w[1][0] - w[0][0], w[1][1] - w[0][1]);
             let moves = ds + lever * dtheta.abs();

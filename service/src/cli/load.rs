@@ -189,6 +189,9 @@ fn summarize(outcomes: &[Outcome]) -> serde_json::Value {
     let mut latency = Histogram::<u64>::new(3).ok();
     let mut ipc = Histogram::<u64>::new(3).ok();
     let mut statuses: BTreeMap<String, u64> = BTreeMap::new();
+    // Latency per status: `no_plan` answers use the whole budget by design, so they and the
+    // plans tell different stories.
+    let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let (mut answered, mut lost, mut missed) = (0u64, 0u64, 0u64);
     for o in outcomes {
         missed += u64::from(o.late);
@@ -196,6 +199,7 @@ fn summarize(outcomes: &[Outcome]) -> serde_json::Value {
             (Ok(plan), Some(l)) => {
                 answered += 1;
                 *statuses.entry(plan.status.to_string()).or_default() += 1;
+                by_status.entry(plan.status.to_string()).or_default().push(l.as_secs_f64() * 1e3);
                 let server = Duration::from_nanos(plan.stats.sent_at_ns.saturating_sub(plan.stats.received_at_ns));
                 if let Some(h) = latency.as_mut() {
                     let _ = h.record(l.as_nanos() as u64);
@@ -217,6 +221,11 @@ fn summarize(outcomes: &[Outcome]) -> serde_json::Value {
         "latency_ms": {"p50": ms(&latency, 0.5), "p99": ms(&latency, 0.99), "p999": ms(&latency, 0.999), "max": max},
         "ipc_ms": {"p50": ms(&ipc, 0.5), "p99": ms(&ipc, 0.99)},
         "statuses": statuses,
+        "latency_ms_by_status": by_status.into_iter().map(|(status, mut v)| {
+            v.sort_by(f64::total_cmp);
+            let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+            (status, serde_json::json!({"p50": q(0.5), "p99": q(0.99)}))
+        }).collect::<BTreeMap<_, _>>(),
     })
 }
 
