@@ -34,7 +34,11 @@ pub fn free_cells(map: &tandem::map::Map) -> Vec<(i64, i64)> {
         .collect()
 }
 
-/// The `tandem` binary of this build, built on first use (tests of this crate spawn it).
+/// The `tandem` binary of this build. `cargo test` of the workspace builds it (for the
+/// service's own CLI tests) before any test runs; run alone (`-p tandem-tests`), this builds
+/// it when it is missing — and uses an existing one as it is, so rebuild after editing the
+/// service. (Building it from here on every run would resolve features for `-p tandem` only
+/// and rebuild half the dependency tree.)
 #[allow(clippy::expect_used)] // test infrastructure: without the binary there is no test
 pub fn tandem_binary() -> PathBuf {
     static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
@@ -43,15 +47,18 @@ pub fn tandem_binary() -> PathBuf {
             // target/<profile>/deps/<test binary> → target/<profile>/tandem
             let exe = std::env::current_exe().expect("test binary path");
             let profile_dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>");
-            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-            let mut build = std::process::Command::new(cargo);
-            build.args(["build", "-q", "-p", "tandem", "--bin", "tandem"]);
-            if profile_dir.ends_with("release") {
-                build.arg("--release");
+            let binary = profile_dir.join("tandem");
+            if !binary.exists() {
+                let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+                let mut build = std::process::Command::new(cargo);
+                build.args(["build", "-q", "-p", "tandem", "--bin", "tandem"]);
+                if profile_dir.ends_with("release") {
+                    build.arg("--release");
+                }
+                let status = build.status().expect("cargo runs");
+                assert!(status.success(), "building the tandem binary failed");
             }
-            let status = build.status().expect("cargo runs");
-            assert!(status.success(), "building the tandem binary failed");
-            profile_dir.join("tandem")
+            binary
         })
         .clone()
 }
