@@ -196,6 +196,16 @@ impl MapRef {
         MapRef::Generated { seed: map::generate::DEFAULT_SEED }
     }
 
+    /// The map a command uses: `--map` if given, else the map a file names, else the
+    /// built-in floor plan.
+    pub fn resolve(map_arg: Option<&Path>, named: Option<&str>) -> Result<Self, MapRefError> {
+        match (map_arg, named) {
+            (Some(p), _) => Ok(MapRef::File(p.to_path_buf())),
+            (None, Some(label)) => MapRef::parse(label),
+            (None, None) => Ok(MapRef::default_generated()),
+        }
+    }
+
     /// `path` if given, else the built-in floor plan.
     pub fn from_option(path: Option<&Path>) -> Self {
         path.map_or_else(Self::default_generated, |p| MapRef::File(p.to_path_buf()))

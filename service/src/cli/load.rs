@@ -105,7 +105,7 @@ fn load_cases(args: &LoadArgs) -> Result<(String, SystemParams, Vec<CaseSpec>)> 
         if cases.is_empty() {
             bail!("{}: no usable cases", path.display());
         }
-        let label = args.map.as_ref().map(|p| p.display().to_string()).or(file.map).unwrap_or_else(|| MapRef::default_generated().label());
+        let label = MapRef::resolve(args.map.as_deref(), file.map.as_deref())?.label();
         return Ok((label, file.system.unwrap_or_default(), cases));
     }
     let map_ref = MapRef::from_option(args.map.as_deref());

@@ -9,7 +9,8 @@ use std::process::ExitCode;
 use std::time::Duration;
 use tandem::cases::{SamplingOptions, sample_cases};
 use tandem::collision::CollisionChecker;
-use tandem::planner::{Budget, PlannerKind, PlanningSettings, plan_raw};
+use tandem::deviation::Deviation;
+use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
 use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord, Status};
 use tandem::system::SystemParams;
 
@@ -108,9 +109,8 @@ fn plan_one(args: &PlanArgs, settings: PlanningSettings) -> Result<ExitCode> {
 }
 
 fn plan_record(checker: &CollisionChecker, map_ref: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, settings: &PlanningSettings) -> PlanRecord {
-    let result = plan_raw(checker, theta0, &human_path, settings);
-    match tandem::deviation::Deviation::from_pairs(theta0, &human_path) {
-        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, settings.kind.name(), &result),
+    match Deviation::from_pairs(theta0, &human_path) {
+        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, settings.kind.name(), &planner::plan(checker, &dev, settings)),
         Err(e) => PlanRecord::bad_request(map_ref, system, theta0, human_path, settings.kind.name(), e.to_string()),
     }
 }
@@ -118,11 +118,7 @@ fn plan_record(checker: &CollisionChecker, map_ref: &MapRef, system: &SystemPara
 fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
     let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file (expected {{\"cases\": [...]}})", path.display()))?;
-    let map_ref = match (&args.map, &file.map) {
-        (Some(p), _) => MapRef::File(p.clone()),
-        (None, Some(label)) => MapRef::parse(label)?,
-        (None, None) => MapRef::default_generated(),
-    };
+    let map_ref = MapRef::resolve(args.map.as_deref(), file.map.as_deref())?;
     let map = load_map(&map_ref)?;
     let system = match args.footprint.system()? {
         Some(s) => s,

@@ -42,11 +42,7 @@ pub fn run(args: RenderArgs) -> Result<ExitCode> {
     // Each plan names its map; load each map once.
     let refs: Vec<MapRef> = chosen
         .iter()
-        .map(|r| match (&args.map, &r.map) {
-            (Some(p), _) => Ok(MapRef::File(p.clone())),
-            (None, Some(label)) => MapRef::parse(label),
-            (None, None) => Ok(MapRef::default_generated()),
-        })
+        .map(|r| MapRef::resolve(args.map.as_deref(), r.map.as_deref()))
         .collect::<Result<_, _>>()?;
     let mut maps: HashMap<String, Map> = HashMap::new();
     for map_ref in &refs {

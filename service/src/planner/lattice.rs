@@ -129,7 +129,7 @@ pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &Lattice
         let s = if i == levels { length } else { i as f64 * ds };
         let here = State::new(s, theta(js[i]));
         // Drop the previous waypoint when it lies on the straight line (same Δj twice).
-        if i >= 2 && i < levels + 1 && waypoints.len() >= 2 && js[i] - js[i - 1] == js[i - 1] - js[i - 2] {
+        if i >= 2 && waypoints.len() >= 2 && js[i] - js[i - 1] == js[i - 1] - js[i - 2] {
             waypoints.pop();
         }
         waypoints.push(here);
