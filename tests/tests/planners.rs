@@ -153,3 +153,41 @@ fn a_robot_pushed_into_a_wall_faster_than_it_can_turn_has_no_plan() {
     let away = [[2.0, 5.0], [0.5, 5.0]];
     assert!(matches!(outcome(&map, 0.0, &away, PlannerKind::Rrt), PlanOutcome::Found(_)));
 }
+
+/// Guided RRT stays valid whatever the guidance says: guided by the lattice's own plan, and
+/// guided by a prediction pointing the wrong way.
+#[test]
+fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
+    use tandem::planner::guided::{self, Guidance, GuidedOptions};
+    let map = tandem::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let cases = sample_cases(&map, &checker, 30, 17, &SamplingOptions::default()).unwrap();
+    let (mut feasible, mut solved_good) = (0, 0);
+    for (i, case) in cases.iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let lattice = planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0));
+        let budget = settings(PlannerKind::Rrt, 0).budget;
+        let wrong = Guidance::new(&dev, vec![dev.theta0 + std::f64::consts::PI; dev.path.points().len()]).unwrap();
+        let bad = guided::plan(&checker, &dev, &wrong, &GuidedOptions::default(), budget, i as u64, std::time::Instant::now(), 0.0);
+        assert_valid(&map, &dev, &bad.outcome, &format!("case {i} guided wrong"));
+        assert_eq!(bad.stats.inference_ms, Some(0.0));
+        if let Some(plan) = lattice.plan() {
+            feasible += 1;
+            let good = Guidance::new(&dev, plan.theta_at_vertices(&dev)).unwrap();
+            let result = guided::plan(&checker, &dev, &good, &GuidedOptions::default(), budget, i as u64, std::time::Instant::now(), 0.0);
+            assert_valid(&map, &dev, &result.outcome, &format!("case {i} guided good"));
+            solved_good += usize::from(result.plan().is_some());
+        }
+    }
+    assert!(feasible > 0 && solved_good as f64 >= 0.95 * feasible as f64, "{solved_good} of {feasible}");
+}
+
+#[test]
+fn guidance_must_fit_the_path() {
+    use tandem::planner::guided::{Guidance, GuidanceError};
+    let dev = Deviation::from_pairs(0.0, &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]).unwrap();
+    assert_eq!(Guidance::new(&dev, vec![0.0; 2]).unwrap_err(), GuidanceError::Length { got: 2, want: 3 });
+    assert_eq!(Guidance::new(&dev, vec![0.0, f64::NAN, 0.0]).unwrap_err(), GuidanceError::NotFinite);
+    let g = Guidance::new(&dev, vec![0.0, 1.0, 3.0]).unwrap();
+    assert_eq!((g.at(0.5), g.at(1.5), g.at(9.0)), (0.5, 2.0, 3.0));
+}

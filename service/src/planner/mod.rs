@@ -1,5 +1,6 @@
 //! Planners: plain RRT (SPEC §7), the lattice reference search, and what they share.
 
+pub mod guided;
 pub mod lattice;
 pub mod rrt;
 

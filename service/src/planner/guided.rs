@@ -1,0 +1,114 @@
+//! Guided RRT (SPEC §7, the paper's method): the same tree as [`super::rrt`], but a share of
+//! the samples is drawn near the predicted orientation, θ ~ N(θ̂(s), σ²), and the predicted
+//! sequence itself is tried first. The prediction may come from GuidanceNet or anywhere else;
+//! a wrong one only costs time — every edge is still checked, so plans stay valid.
+
+use super::rrt::{RrtOptions, Sampler, UniformSampler, search};
+use super::{Budget, PlanResult};
+use crate::collision::{CollisionChecker, State};
+use crate::deviation::Deviation;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Settings of the guided RRT.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidedOptions {
+    /// Share of samples drawn near the prediction; the rest are plain RRT's.
+    pub guided_share: f64,
+    /// Standard deviation of θ around the prediction (rad).
+    pub sigma: f64,
+    pub rrt: RrtOptions,
+}
+
+impl Default for GuidedOptions {
+    fn default() -> Self {
+        Self { guided_share: 0.7, sigma: 0.25, rrt: RrtOptions::default() }
+    }
+}
+
+/// A prediction that does not fit its deviation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GuidanceError {
+    #[error("the prediction has {got} orientations for a path of {want} vertices")]
+    Length { got: usize, want: usize },
+    #[error("the prediction holds a non-finite orientation")]
+    NotFinite,
+}
+
+/// θ̂(s): the predicted orientation at each path vertex, interpolated linearly in s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Guidance {
+    vertex_s: Vec<f64>,
+    theta: Vec<f64>,
+}
+
+impl Guidance {
+    pub fn new(deviation: &Deviation, theta_at_vertices: Vec<f64>) -> Result<Self, GuidanceError> {
+        let vertex_s = deviation.path.vertex_s().to_vec();
+        if theta_at_vertices.len() != vertex_s.len() {
+            return Err(GuidanceError::Length { got: theta_at_vertices.len(), want: vertex_s.len() });
+        }
+        if theta_at_vertices.iter().any(|t| !t.is_finite()) {
+            return Err(GuidanceError::NotFinite);
+        }
+        Ok(Self { vertex_s, theta: theta_at_vertices })
+    }
+
+    /// θ̂(s), clamped to the path's ends.
+    pub fn at(&self, s: f64) -> f64 {
+        let i = self.vertex_s.partition_point(|&v| v < s).clamp(1, self.vertex_s.len() - 1);
+        let (s0, s1) = (self.vertex_s[i - 1], self.vertex_s[i]);
+        let t = if s1 > s0 { ((s - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 1.0 };
+        self.theta[i - 1] + t * (self.theta[i] - self.theta[i - 1])
+    }
+
+    /// The predicted sequence as waypoints (the vertices after the start).
+    fn waypoints(&self) -> Vec<State> {
+        self.vertex_s.iter().zip(&self.theta).skip(1).map(|(&s, &t)| State::new(s, t)).collect()
+    }
+}
+
+/// Draws near θ̂(s) with probability `share`, else like plain RRT.
+#[derive(Debug)]
+struct GuidedSampler<'a> {
+    guidance: &'a Guidance,
+    uniform: UniformSampler,
+    share: f64,
+    sigma: f64,
+}
+
+impl Sampler for GuidedSampler<'_> {
+    fn sample(&mut self, rng: &mut ChaCha8Rng) -> State {
+        if !rng.random_bool(self.share.clamp(0.0, 1.0)) {
+            return self.uniform.sample(rng);
+        }
+        let s = rng.random_range(0.0..=self.uniform.length);
+        // Box–Muller: one standard normal from two uniforms.
+        let (u1, u2): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
+        let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        State::new(s, self.guidance.at(s) + self.sigma * normal)
+    }
+}
+
+/// Guided RRT on one deviation. `start` is when the request began and `inference_ms` what
+/// the prediction cost, so that both count in the plan's time (SPEC §7).
+#[allow(clippy::too_many_arguments)]
+pub fn plan(
+    checker: &CollisionChecker,
+    deviation: &Deviation,
+    guidance: &Guidance,
+    options: &GuidedOptions,
+    budget: Budget,
+    seed: u64,
+    start: Instant,
+    inference_ms: f64,
+) -> PlanResult {
+    let uniform = UniformSampler { length: deviation.path.length(), goal_bias: options.rrt.goal_bias };
+    let mut sampler = GuidedSampler { guidance, uniform, share: options.guided_share, sigma: options.sigma };
+    let mut result = search(checker, deviation, &options.rrt, budget, seed, &mut sampler, &guidance.waypoints(), start);
+    result.stats.inference_ms = Some(inference_ms);
+    result
+}
