@@ -28,14 +28,14 @@ fn open_client(name: &str) -> Client {
 fn ipc_round_trip(c: &mut Criterion) {
     let name = format!("bench-ipc-{}", std::process::id());
     let stop = AtomicBool::new(false);
+    let endpoint = ServerEndpoint::builder().service(name.clone()).handle_termination_signals(false).open().expect("server");
+    let heartbeat = endpoint.heartbeat_publisher().expect("heartbeat");
+    let mut plan = BackupPlan::without_path(PlanStatus::Ok, None);
+    plan.planner = Some(Planner::Rrt);
+    plan.waypoints = vec![(0.0, 0.0), (2.0, 0.1)];
+    plan.robot_path = vec![[2.2, 0.0], [4.2, 0.2]];
+    plan.theta_at_vertices = vec![0.0, 0.1];
     std::thread::scope(|scope| {
-        let endpoint = ServerEndpoint::builder().service(name.clone()).handle_termination_signals(false).open().expect("server");
-        let heartbeat = endpoint.heartbeat_publisher().expect("heartbeat");
-        let mut plan = BackupPlan::without_path(PlanStatus::Ok, None);
-        plan.planner = Some(Planner::Rrt);
-        plan.waypoints = vec![(0.0, 0.0), (2.0, 0.1)];
-        plan.robot_path = vec![[2.2, 0.0], [4.2, 0.2]];
-        plan.theta_at_vertices = vec![0.0, 0.1];
         let server = scope.spawn(|| {
             let mut last_beat = Instant::now();
             while !stop.load(Ordering::Relaxed) {
@@ -66,11 +66,12 @@ fn end_to_end(c: &mut Criterion) {
     let cases = sample_cases(&map, &checker, 200, 3, &SamplingOptions::default()).expect("cases");
     let name = format!("bench-e2e-{}", std::process::id());
     let stop = AtomicBool::new(false);
+    let options = DaemonOptions { service: name.clone(), ..Default::default() };
     std::thread::scope(|scope| {
-        let options = DaemonOptions { service: name.clone(), ..Default::default() };
         let daemon = scope.spawn(|| serve(&checker, &options, &stop));
         let mut client = open_client(&name);
         let mut group = c.benchmark_group("end_to_end_request");
+        #[allow(clippy::single_element_loop)] // the guided planner joins once the daemon loads a model
         for (label, preference) in [("rrt", PlannerPreference::Rrt)] {
             let mut k = 0usize;
             group.bench_function(label, |b| {

@@ -119,7 +119,8 @@ fn bad_requests_get_bad_request_and_the_service_keeps_serving() {
     let _ = plan_retrying(&mut client, || event(case, Duration::from_millis(500)));
 
     let good = event(case, Duration::from_secs(5)).to_request(RequestId(0), MonoTime::now());
-    let faults: [(&str, fn(&mut DeviationRequest), ErrorReason); 5] = [
+    type Fault = (&'static str, fn(&mut DeviationRequest), ErrorReason);
+    let faults: [Fault; 5] = [
         ("NaN θ0", |r| r.theta0 = f64::NAN, ErrorReason::NonFinite),
         ("infinite point", |r| r.path[1][0] = f64::INFINITY, ErrorReason::NonFinite),
         ("too many points", |r| r.path_len = 65, ErrorReason::PathTooLong),
