@@ -1,5 +1,5 @@
 //! The service's hot paths: one IPC round trip (client ↔ server endpoint, echoing a fixed
-//! plan) and one end-to-end request through the real daemon, per planner.
+//! plan) and one end-to-end request (a feasible deviation) through the real daemon, per planner.
 //!
 //! `cargo bench -p tandem-benches --bench service`
 
@@ -63,7 +63,14 @@ fn ipc_round_trip(c: &mut Criterion) {
 fn end_to_end(c: &mut Criterion) {
     let map = tandem::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("checker");
-    let cases = sample_cases(&map, &checker, 200, 3, &SamplingOptions::default()).expect("cases");
+    // Feasible deviations only: an infeasible one spends its whole budget by design, which
+    // would measure the budget, not the request.
+    let lattice = tandem::planner::PlanningSettings { kind: tandem::planner::PlannerKind::Lattice, ..Default::default() };
+    let cases: Vec<_> = sample_cases(&map, &checker, 200, 3, &SamplingOptions::default())
+        .expect("cases")
+        .into_iter()
+        .filter(|c| c.deviation().is_some_and(|d| tandem::planner::plan(&checker, &d, &lattice).plan().is_some()))
+        .collect();
     let name = format!("bench-e2e-{}", std::process::id());
     let stop = AtomicBool::new(false);
     let options = DaemonOptions { service: name.clone(), ..Default::default() };
