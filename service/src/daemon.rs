@@ -5,7 +5,8 @@
 //! - a request that fails validation, or whose deadline has already passed, is answered
 //!   `bad_request` at once;
 //! - otherwise the planner gets the time left until `deadline − response_margin` (and no
-//!   more than the client's own budget hint); below `min_budget` it answers `no_plan` at once;
+//!   more than the client's own budget hint, nor `max_budget`, 10 ms by default); below
+//!   `min_budget` it answers `no_plan` at once;
 //! - the RRT checks its clock every 16 iterations, so the answer — a plan, `infeasible` or
 //!   `no_plan` — leaves before the deadline: never late, never silent;
 //! - waiting requests are served earliest deadline first, one worker per core.
@@ -34,7 +35,10 @@ pub struct DaemonOptions {
     pub response_margin: Duration,
     /// With less planning time than this, answer `no_plan` at once.
     pub min_budget: Duration,
-    /// Planning time per request is capped at this, whatever the deadline allows.
+    /// Planning time per request is capped at this, whatever the deadline allows. Default
+    /// 10 ms (one 100 Hz control cycle): feasible deviations take ≤ 7.5 ms at p95 on every
+    /// real map, while an infeasible one would otherwise hold a worker until its deadline and
+    /// make the requests queued behind it late.
     pub max_budget: Option<Duration>,
     /// Planning threads (default: one per core).
     pub workers: Option<usize>,
@@ -47,9 +51,9 @@ impl Default for DaemonOptions {
         Self {
             service: "tandem".into(),
             max_clients: tandem_client::transport::DEFAULT_MAX_CLIENTS,
-            response_margin: Duration::from_micros(2000),
+            response_margin: Duration::from_micros(3000),
             min_budget: Duration::from_micros(200),
-            max_budget: None,
+            max_budget: Some(Duration::from_millis(10)),
             workers: None,
             rrt: rrt::RrtOptions::default(),
             max_iterations: Budget::default().max_iterations,

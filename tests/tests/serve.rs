@@ -168,8 +168,8 @@ fn a_client_killed_mid_request_leaves_the_service_serving_others() {
     }
 }
 
-/// Deviations the lattice proves infeasible keep the RRT busy until their deadline: they are
-/// in flight for long enough to kill the service under them.
+/// Deviations the lattice proves infeasible keep an uncapped RRT busy until their deadline:
+/// they are in flight for long enough to kill the service under them.
 fn slow_cases(map: &tandem::map::Map, checker: &CollisionChecker, n: usize) -> Vec<tandem::cases::SampledCase> {
     let lattice = PlanningSettings { kind: PlannerKind::Lattice, ..Default::default() };
     sample_cases(map, checker, 400, 21, &SamplingOptions::default())
@@ -186,7 +186,8 @@ fn killing_the_service_fires_every_monitor_once_and_a_restart_serves_the_same_cl
     let slow = slow_cases(&map, &checker, 3);
     assert_eq!(slow.len(), 3, "the built-in map has infeasible deviations");
     let name = tandem_tests::unique_service("kill");
-    let mut service = Service::start(&name, &[]);
+    // No budget cap: the infeasible deviations then stay in flight until their deadlines.
+    let mut service = Service::start(&name, &["--max-budget-ms", "0"]);
     let mut client = service.client();
     let _ = plan_retrying(&mut client, || event(&slow[0], Duration::from_millis(300)));
 

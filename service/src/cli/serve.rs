@@ -22,9 +22,9 @@ pub struct ServeArgs {
     /// Answers leave at least this long before their deadline (ms).
     #[arg(long, default_value_t = DaemonOptions::default().response_margin.as_secs_f64() * 1e3)]
     response_margin_ms: f64,
-    /// Cap on planning time per request (ms); by default the deadline alone decides.
-    #[arg(long)]
-    max_budget_ms: Option<f64>,
+    /// Cap on planning time per request (ms); 0 = none, the deadline alone decides.
+    #[arg(long, default_value_t = 10.0)]
+    max_budget_ms: f64,
     /// Planning threads (default: one per core).
     #[arg(long)]
     workers: Option<usize>,
@@ -41,7 +41,10 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         service: args.service.clone(),
         max_clients: args.max_clients,
         response_margin: Duration::try_from_secs_f64(args.response_margin_ms / 1e3).context("--response-margin-ms must be ≥ 0")?,
-        max_budget: args.max_budget_ms.map(|ms| Duration::try_from_secs_f64(ms / 1e3)).transpose().context("--max-budget-ms must be ≥ 0")?,
+        max_budget: match args.max_budget_ms {
+            0.0 => None,
+            ms => Some(Duration::try_from_secs_f64(ms / 1e3).context("--max-budget-ms must be ≥ 0")?),
+        },
         workers: args.workers,
         ..Default::default()
     };
