@@ -75,7 +75,7 @@ fn end_to_end(c: &mut Criterion) {
     let stop = AtomicBool::new(false);
     let options = DaemonOptions { service: name.clone(), ..Default::default() };
     std::thread::scope(|scope| {
-        let daemon = scope.spawn(|| serve(&checker, &options, &stop));
+        let daemon = scope.spawn(|| serve(&checker, None, &options, &stop));
         let mut client = open_client(&name);
         let mut group = c.benchmark_group("end_to_end_request");
         #[allow(clippy::single_element_loop)] // the guided planner joins once the daemon loads a model

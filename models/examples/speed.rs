@@ -9,7 +9,7 @@ use std::time::Instant;
 use tandem_models::config::GuidanceNetConfig;
 use tandem_models::model_dir::{CARD_FORMAT, ModelCard, NamedWeights};
 use tandem_models::params::init_params;
-use tandem_models::{GuidanceModel, InputConventions, Sample, TrainConfig, train};
+use tandem_models::{GuidanceModel, InputConventions, Sample, TrainConfig, TrainProgress, train};
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
@@ -109,11 +109,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         seed: 1,
         ..Default::default()
     };
-    let run = train(&tc, &samples, &[], &mut |r| {
-        println!(
-            "training epoch {}: {:.0} samples/s (batch 25, T 2..6)",
-            r.epoch, r.samples_per_s
-        );
+    let run = train(&tc, &samples, &[], &mut |p| {
+        if let TrainProgress::Epoch(r) = p {
+            println!(
+                "training epoch {}: {:.0} samples/s (batch 25, T 2..6)",
+                r.epoch, r.samples_per_s
+            );
+        }
     })?;
     let best = run
         .history

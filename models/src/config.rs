@@ -185,7 +185,10 @@ pub enum AngleEncoding {
 pub struct InputConventions {
     /// Side of the image in pixels (must equal [`GuidanceNetConfig::image_side`]).
     pub image_side_px: usize,
-    /// Size of one pixel in metres. 1 m/px × 30 px gives the paper's 30 × 30 m crop.
+    /// Size of one pixel in metres. 0.5 m/px × 30 px covers 15 × 15 m around the human —
+    /// the whole reach of a 6 m deviation with a 2.2 m pivot — at twice the paper's
+    /// resolution (1 m/px, the 30 × 30 m crop), which learned faster: 22.5° vs 24.7° mean
+    /// validation error after 2 epochs on the same generated buildings.
     pub pixel_size_m: f64,
     /// Each pixel is the blocked fraction of `supersample × supersample` point samples
     /// spread evenly over the pixel, so that walls thinner than a pixel still show.
@@ -205,7 +208,7 @@ impl Default for InputConventions {
     fn default() -> Self {
         Self {
             image_side_px: 30,
-            pixel_size_m: 1.0,
+            pixel_size_m: 0.5,
             supersample: 4,
             frame: Frame::Egocentric,
             position_scale_m: 5.0,

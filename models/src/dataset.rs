@@ -9,6 +9,7 @@
 //! | `path_len` | U32 | `[N]` | vertices of each path, 1..=max_steps |
 //! | `paths` | F32 | `[N, max_steps, 2]` | p_h(t) in the egocentric frame, **metres** (not scaled), zero-padded |
 //! | `labels` | F32 | `[N, max_steps]` | world θ at each vertex, unwrapped, zero-padded |
+//! | `map_index` | U32 | `[N]` | index into the manifest's `maps` of the building the sample was cut from (optional on read: 0) |
 //!
 //! Positions are stored unscaled so that the position scale stays a model choice; images
 //! are stored already rendered, so the pixel size and frame are fixed by the manifest's
@@ -36,6 +37,9 @@ pub struct Sample {
     pub path: Vec<[f32; 2]>,
     /// World θ at each vertex, unwrapped; `labels.len() == path.len()`.
     pub labels: Vec<f32>,
+    /// Index into [`Manifest::maps`] of the building the sample was cut from, so that
+    /// validation can hold whole buildings apart.
+    pub map_index: u32,
 }
 
 impl Sample {
@@ -61,7 +65,13 @@ impl Sample {
             theta0: theta0 as f32,
             path,
             labels: labels.iter().map(|&l| l as f32).collect(),
+            map_index: 0,
         }
+    }
+
+    /// The same sample, marked as cut from building `map_index` of the manifest.
+    pub fn with_map_index(self, map_index: u32) -> Self {
+        Self { map_index, ..self }
     }
 
     /// Checks the sample against the image side and the step limit.
@@ -164,6 +174,9 @@ pub struct Manifest {
     pub max_steps: usize,
     /// The shards, in order.
     pub shards: Vec<ShardInfo>,
+    /// The command line that made the dataset, so that anyone can make it again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<String>,
 }
 
 /// What the writer needs to know up front; the rest of the manifest it fills in.
@@ -183,6 +196,8 @@ pub struct DatasetInfo {
     pub input_conventions: InputConventions,
     /// See [`Manifest::max_steps`].
     pub max_steps: usize,
+    /// See [`Manifest::command`].
+    pub command: Option<String>,
 }
 
 /// Why reading or writing a dataset failed. Every variant names the file.
@@ -239,6 +254,16 @@ pub enum DatasetError {
         index: usize,
         /// What is wrong.
         source: SampleError,
+    },
+    /// Datasets read together do not belong together.
+    #[error("{}: cannot be read with {}: {what} differ", path.display(), other.display())]
+    Mismatch {
+        /// The dataset that disagrees.
+        path: PathBuf,
+        /// The first dataset.
+        other: PathBuf,
+        /// What differs.
+        what: &'static str,
     },
     /// The manifest's counts disagree with the shards.
     #[error("{}: manifest says {expected} samples, shards hold {found}", path.display())]
@@ -309,11 +334,35 @@ impl ShardWriter {
         Ok(())
     }
 
+    /// Writes `samples` as shard file number `index` at once (after any pending samples),
+    /// for writers that number shards themselves, e.g. one of several machines that each
+    /// write every n-th shard of one dataset.
+    pub fn write_shard(&mut self, index: usize, samples: Vec<Sample>) -> Result<(), DatasetError> {
+        self.flush()?;
+        for sample in samples {
+            let side = self.info.input_conventions.image_side_px;
+            sample
+                .validate(side, self.info.max_steps)
+                .map_err(|source| DatasetError::Sample {
+                    path: self.dir.clone(),
+                    index: self.written + self.pending.len(),
+                    source,
+                })?;
+            self.pending.push(sample);
+        }
+        self.write_pending(index)
+    }
+
     fn flush(&mut self) -> Result<(), DatasetError> {
+        let index = self.shards.len();
+        self.write_pending(index)
+    }
+
+    fn write_pending(&mut self, index: usize) -> Result<(), DatasetError> {
         if self.pending.is_empty() {
             return Ok(());
         }
-        let file = format!("shard-{:05}.safetensors", self.shards.len());
+        let file = format!("shard-{index:05}.safetensors");
         let path = self.dir.join(&file);
         let n = self.pending.len();
         let side = self.info.input_conventions.image_side_px;
@@ -323,7 +372,9 @@ impl ShardWriter {
         let mut lens = Vec::with_capacity(n * 4);
         let mut paths = vec![0f32; n * m * 2];
         let mut labels = vec![0f32; n * m];
+        let mut map_index = Vec::with_capacity(n * 4);
         for (i, s) in self.pending.iter().enumerate() {
+            map_index.extend_from_slice(&s.map_index.to_le_bytes());
             images.extend_from_slice(&s.image);
             theta0.extend_from_slice(&s.theta0.to_le_bytes());
             lens.extend_from_slice(&(s.path.len() as u32).to_le_bytes());
@@ -360,6 +411,10 @@ impl ShardWriter {
                 "labels",
                 TensorView::new(Dtype::F32, vec![n, m], &labels).map_err(ser)?,
             ),
+            (
+                "map_index",
+                TensorView::new(Dtype::U32, vec![n], &map_index).map_err(ser)?,
+            ),
         ];
         let buf = safetensors::serialize(views, None).map_err(ser)?;
         std::fs::write(&path, buf).map_err(io(&path))?;
@@ -384,6 +439,7 @@ impl ShardWriter {
             input_conventions: info.input_conventions,
             max_steps: info.max_steps,
             shards: self.shards,
+            command: info.command,
         };
         let path = self.dir.join(MANIFEST_FILE);
         let json =
@@ -440,6 +496,68 @@ pub fn read_dataset(dir: &Path) -> Result<(Manifest, Vec<Sample>), DatasetError>
     Ok((manifest, samples))
 }
 
+/// Reads several dataset directories as one, e.g. the shards of a dataset made by several
+/// machines (`--shard i/n`). They must share maps, footprint, label planner, input
+/// conventions and step limit. Shard files are taken in the order of their names across
+/// all directories, so the shard runs of one dataset read exactly like the full run.
+pub fn read_datasets(dirs: &[PathBuf]) -> Result<(Vec<Manifest>, Vec<Sample>), DatasetError> {
+    let mut manifests: Vec<Manifest> = Vec::with_capacity(dirs.len());
+    let mut files: Vec<(String, PathBuf, usize)> = Vec::new();
+    for dir in dirs {
+        let m = read_manifest(dir)?;
+        if let (Some(first), Some(first_dir)) = (manifests.first(), dirs.first()) {
+            let what = if m.maps != first.maps {
+                Some("maps")
+            } else if m.footprint != first.footprint {
+                Some("footprints")
+            } else if m.label_planner != first.label_planner {
+                Some("label planners")
+            } else if m.input_conventions != first.input_conventions {
+                Some("input conventions")
+            } else if m.max_steps != first.max_steps {
+                Some("step limits")
+            } else {
+                None
+            };
+            if let Some(what) = what {
+                return Err(DatasetError::Mismatch {
+                    path: dir.clone(),
+                    other: first_dir.clone(),
+                    what,
+                });
+            }
+        }
+        for shard in &m.shards {
+            if files.iter().any(|(name, _, _)| *name == shard.file) {
+                return Err(DatasetError::Mismatch {
+                    path: dir.join(&shard.file),
+                    other: dir.clone(),
+                    what: "shard file names (the same shard twice)",
+                });
+            }
+            files.push((shard.file.clone(), dir.join(&shard.file), shard.samples));
+        }
+        manifests.push(m);
+    }
+    files.sort();
+    let Some(manifest) = manifests.first() else {
+        return Ok((manifests, Vec::new()));
+    };
+    let mut samples = Vec::new();
+    for (_, path, expected) in &files {
+        let got = read_shard(path, manifest)?;
+        if got.len() != *expected {
+            return Err(DatasetError::Count {
+                path: path.clone(),
+                expected: *expected,
+                found: got.len(),
+            });
+        }
+        samples.extend(got);
+    }
+    Ok((manifests, samples))
+}
+
 fn tensor<'a>(
     st: &'a SafeTensors<'a>,
     path: &Path,
@@ -469,6 +587,12 @@ fn f32s(b: &[u8]) -> Vec<f32> {
         .collect()
 }
 
+fn u32s(b: &[u8]) -> Vec<u32> {
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
 fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|source| DatasetError::Corrupt {
@@ -490,12 +614,14 @@ fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetEr
     let m = manifest.max_steps;
     let images = tensor(&st, path, "images", Dtype::U8, &[n, side, side])?;
     let theta0 = f32s(tensor(&st, path, "theta0", Dtype::F32, &[n])?);
-    let lens: Vec<u32> = tensor(&st, path, "path_len", Dtype::U32, &[n])?
-        .chunks_exact(4)
-        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let lens = u32s(tensor(&st, path, "path_len", Dtype::U32, &[n])?);
     let paths = f32s(tensor(&st, path, "paths", Dtype::F32, &[n, m, 2])?);
     let labels = f32s(tensor(&st, path, "labels", Dtype::F32, &[n, m])?);
+    let map_index: Vec<u32> = if st.names().contains(&"map_index") {
+        u32s(tensor(&st, path, "map_index", Dtype::U32, &[n])?)
+    } else {
+        vec![0; n]
+    };
     let mut out = Vec::with_capacity(n);
     for (i, ((image, &th), &len)) in images
         .chunks_exact(side * side)
@@ -524,6 +650,7 @@ fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetEr
                 .map(|c| [c[0], c[1]])
                 .collect(),
             labels: labels[i * m..i * m + len].to_vec(),
+            map_index: map_index[i],
         };
         sample
             .validate(side, m)

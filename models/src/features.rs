@@ -20,7 +20,7 @@ use std::f64::consts::PI;
 /// free (values are clamped to [0, 1]; NaN counts as blocked, because unknown blocks,
 /// SPEC §3). Each pixel is the mean over `supersample²` points spread evenly inside it.
 pub fn egocentric_image(
-    occupancy: &dyn Fn(f64, f64) -> f32,
+    occupancy: &impl Fn(f64, f64) -> f32,
     origin: [f64; 2],
     theta0: f64,
     conv: &InputConventions,
@@ -31,14 +31,17 @@ pub fn egocentric_image(
     let (s, c) = theta0.sin_cos();
     let half = side as f64 / 2.0;
     let inv = 1.0 / (k * k) as f32;
+    // Sub-sample offsets inside a pixel, computed once (the hot loop below runs
+    // side² · k² times per query and is on the guided planner's clock).
+    let offsets: Vec<f64> = (0..k).map(|i| (i as f64 + 0.5) / k as f64).collect();
     let mut image = Vec::with_capacity(side * side);
     for r in 0..side {
         for col in 0..side {
             let mut sum = 0.0f32;
-            for i in 0..k {
-                let yl = (half - r as f64 - (i as f64 + 0.5) / k as f64) * px;
-                for j in 0..k {
-                    let xl = (col as f64 + (j as f64 + 0.5) / k as f64 - half) * px;
+            for &oi in &offsets {
+                let yl = (half - r as f64 - oi) * px;
+                for &oj in &offsets {
+                    let xl = (col as f64 + oj - half) * px;
                     let wx = origin[0] + c * xl - s * yl;
                     let wy = origin[1] + s * xl + c * yl;
                     let v = occupancy(wx, wy);

@@ -12,7 +12,10 @@
 
 use crate::config::{GuidanceNetConfig, InputConventions, STEP_INPUTS, STEP_OUTPUTS};
 use crate::features::{decode_angles, encode_path, encode_theta0};
-use crate::model_dir::{InputError, ModelCard, ModelError, NamedWeights, load_card, load_weights};
+use crate::model_dir::{
+    InputError, ModelCard, ModelError, NamedWeights, load_card, load_weights, parse_card,
+    parse_weights,
+};
 use crate::net::GuidanceNet;
 use crate::ops::{Im2Col, with_f32};
 use crate::winograd::WinogradShape;
@@ -74,6 +77,18 @@ impl GuidanceModel {
     pub fn load(dir: &Path) -> Result<Self, ModelError> {
         let card = load_card(dir)?;
         let weights = load_weights(dir, &card.architecture)?;
+        Self::from_weights(card, weights)
+    }
+
+    /// Builds the model from the bytes of `model.json` and `model.safetensors` (e.g. a model
+    /// embedded in a binary); `origin` names them in errors.
+    pub fn from_bytes(card: &[u8], weights: &[u8], origin: &Path) -> Result<Self, ModelError> {
+        let card = parse_card(card, &origin.join(crate::model_dir::CARD_FILE))?;
+        let weights = parse_weights(
+            weights,
+            &origin.join(crate::model_dir::WEIGHTS_FILE),
+            &card.architecture,
+        )?;
         Self::from_weights(card, weights)
     }
 

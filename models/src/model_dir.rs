@@ -246,8 +246,13 @@ fn read(path: &Path) -> Result<Vec<u8>, ModelError> {
 /// Reads and checks `model.json`.
 pub fn load_card(dir: &Path) -> Result<ModelCard, ModelError> {
     let path = dir.join(CARD_FILE);
-    let bytes = read(&path)?;
-    let card: ModelCard = serde_json::from_slice(&bytes).map_err(|source| ModelError::Card {
+    parse_card(&read(&path)?, &path)
+}
+
+/// Parses and checks the bytes of a `model.json`; `path` names them in errors.
+pub fn parse_card(bytes: &[u8], path: &Path) -> Result<ModelCard, ModelError> {
+    let path = path.to_path_buf();
+    let card: ModelCard = serde_json::from_slice(bytes).map_err(|source| ModelError::Card {
         path: path.clone(),
         source,
     })?;
@@ -272,8 +277,18 @@ pub fn load_card(dir: &Path) -> Result<ModelCard, ModelError> {
 /// Reads `model.safetensors` and checks it holds exactly the tensors of `cfg`.
 pub fn load_weights(dir: &Path, cfg: &GuidanceNetConfig) -> Result<NamedWeights, ModelError> {
     let path = dir.join(WEIGHTS_FILE);
-    let bytes = read(&path)?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|source| ModelError::Corrupt {
+    parse_weights(&read(&path)?, &path, cfg)
+}
+
+/// Parses the bytes of a `model.safetensors` and checks they hold exactly the tensors of
+/// `cfg`; `path` names them in errors.
+pub fn parse_weights(
+    bytes: &[u8],
+    path: &Path,
+    cfg: &GuidanceNetConfig,
+) -> Result<NamedWeights, ModelError> {
+    let path = path.to_path_buf();
+    let st = SafeTensors::deserialize(bytes).map_err(|source| ModelError::Corrupt {
         path: path.clone(),
         source,
     })?;

@@ -86,6 +86,24 @@ pub struct EpochReport {
     pub is_best: bool,
 }
 
+/// What [`train`] reports while it runs: every batch (for a progress bar) and every epoch.
+#[derive(Debug, Clone, Copy)]
+pub enum TrainProgress<'a> {
+    /// A training batch is done.
+    Batch {
+        /// 1-based epoch.
+        epoch: usize,
+        /// Samples of this epoch done so far.
+        samples_done: usize,
+        /// Samples per epoch.
+        samples_total: usize,
+        /// Loss of this batch.
+        loss: f64,
+    },
+    /// An epoch (training and validation) is done.
+    Epoch(&'a EpochReport),
+}
+
 /// Why training failed.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -256,12 +274,12 @@ struct Best {
 
 /// Trains GuidanceNet on `train`, validating on `val` after each epoch, and returns the
 /// weights of the epoch with the lowest validation angular error (the lowest training loss
-/// when `val` is empty). `progress` is called after every epoch.
+/// when `val` is empty). `progress` is called after every batch and every epoch.
 pub fn train(
     config: &TrainConfig,
     train: &[Sample],
     val: &[Sample],
-    progress: &mut dyn FnMut(&EpochReport),
+    progress: &mut dyn FnMut(TrainProgress<'_>),
 ) -> Result<TrainedModel, TrainError> {
     config.net.validate()?;
     config.conventions.validate(&config.net)?;
@@ -303,8 +321,15 @@ pub fn train(
             let batch = build_batch(train, &idx, config, &dev)?;
             let loss = net.loss(&batch)?;
             opt.backward_step(&loss)?;
-            loss_sum += f64::from(loss.to_scalar::<f32>()?) * idx.len() as f64;
+            let batch_loss = f64::from(loss.to_scalar::<f32>()?);
+            loss_sum += batch_loss * idx.len() as f64;
             n_seen += idx.len();
+            progress(TrainProgress::Batch {
+                epoch,
+                samples_done: n_seen,
+                samples_total: train.len(),
+                loss: batch_loss,
+            });
         }
         let train_s = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / n_seen.max(1) as f64;
@@ -334,7 +359,7 @@ pub fn train(
             is_best,
         };
         tracing::debug!(epoch, train_loss, ?report.val_error_deg, "epoch done");
-        progress(&report);
+        progress(TrainProgress::Epoch(&report));
         history.push(report);
     }
     let (best_epoch, val_stats, weights) = match best {

@@ -21,6 +21,7 @@ fn info(side: usize) -> DatasetInfo {
             ..Default::default()
         },
         max_steps: 64,
+        command: None,
     }
 }
 
@@ -84,4 +85,40 @@ fn corrupt_shard_and_bad_manifest_name_the_file() {
     let err = read_dataset(dir.path()).unwrap_err();
     assert!(matches!(err, DatasetError::Manifest { .. }), "{err}");
     assert!(err.to_string().contains(MANIFEST_FILE));
+}
+
+/// Shards written by separate runs (`write_shard` with their own numbers) read together
+/// exactly like one run; datasets that do not belong together are refused.
+#[test]
+fn numbered_shards_from_several_writers_read_as_one_dataset() {
+    let root = tempfile::tempdir().unwrap();
+    let samples: Vec<_> = common::synthetic_samples(12, 14, &[2, 5], 4)
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| s.with_map_index((i % 3) as u32))
+        .collect();
+    let blocks: Vec<Vec<_>> = samples.chunks(4).map(<[_]>::to_vec).collect();
+    let write = |name: &str, which: &[usize], info: DatasetInfo| {
+        let dir = root.path().join(name);
+        let mut w = ShardWriter::create(&dir, info, usize::MAX).unwrap();
+        for &k in which {
+            w.write_shard(k, blocks[k].clone()).unwrap();
+        }
+        w.finish().unwrap();
+        dir
+    };
+    let full = write("full", &[0, 1, 2], info(14));
+    let even = write("even", &[0, 2], info(14));
+    let odd = write("odd", &[1], info(14));
+    let (_, one) = read_dataset(&full).unwrap();
+    assert_eq!(one, samples, "map indices survive the round trip");
+    let (_, parts) = tandem_models::read_datasets(&[odd.clone(), even.clone()]).unwrap();
+    assert_eq!(parts, one);
+    let twice = tandem_models::read_datasets(&[even.clone(), even]);
+    assert!(matches!(twice, Err(DatasetError::Mismatch { .. })));
+    let mut other = info(14);
+    other.maps = vec!["elsewhere".into()];
+    let foreign = write("foreign", &[1], other);
+    let err = tandem_models::read_datasets(&[full, foreign]).unwrap_err();
+    assert!(err.to_string().contains("maps differ"), "{err}");
 }

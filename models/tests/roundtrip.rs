@@ -9,7 +9,7 @@ use tandem_models::batch::{Batch, EncodedItem, ImageRef};
 use tandem_models::config::GuidanceNetConfig;
 use tandem_models::features::{encode_path, image_from_u8};
 use tandem_models::train::{TrainConfig, batch_loss};
-use tandem_models::{GuidanceModel, GuidanceNet, train};
+use tandem_models::{GuidanceModel, GuidanceNet, TrainProgress, train};
 
 fn compare_fast_and_graph(
     model: &GuidanceModel,
@@ -123,7 +123,12 @@ fn training_is_deterministic_and_lowers_validation_loss() {
     }
     initial /= n;
     let mut reports = vec![];
-    let run = train(&tc, &train_set, &val_set, &mut |r| reports.push(r.clone())).unwrap();
+    let run = train(&tc, &train_set, &val_set, &mut |p| {
+        if let TrainProgress::Epoch(r) = p {
+            reports.push(r.clone());
+        }
+    })
+    .unwrap();
     assert_eq!(reports.len(), 6);
     let best = run.card.val_loss.unwrap();
     assert!(best < 0.8 * initial, "validation loss {initial} → {best}");

@@ -75,11 +75,8 @@ pub fn sample_cases(map: &Map, checker: &CollisionChecker, n: usize, seed: u64, 
     if options.lengths.is_empty() {
         return Err(SamplingError::NoLengths);
     }
-    let free_cells: Vec<(i64, i64)> = (0..map.height() as i64)
-        .flat_map(|iy| (0..map.width() as i64).map(move |ix| (ix, iy)))
-        .filter(|&(ix, iy)| !map.blocked(ix, iy))
-        .collect();
-    if free_cells.is_empty() {
+    let free = free_cells(map);
+    if free.is_empty() {
         return Err(SamplingError::NoFreeSpace);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -91,30 +88,54 @@ pub fn sample_cases(map: &Map, checker: &CollisionChecker, n: usize, seed: u64, 
             return Err(SamplingError::TooFewCases { found: cases.len(), wanted: n, tries: windows });
         }
         windows += 1;
-        let (cx, cy) = free_cells[rng.random_range(0..free_cells.len())];
-        let center = map.cell_center(cx, cy);
-        if window_free_fraction(map, center, options.window) < options.min_window_free {
-            continue;
-        }
-        let half = 0.5 * options.window;
-        for _ in 0..options.starts_per_window {
-            let Some(start) = sample_start(map, checker, &mut rng, center, half, options.max_tries) else { break };
-            for _ in 0..options.paths_per_start {
-                if cases.len() >= n {
-                    return Ok(cases);
-                }
-                let length = options.lengths[cases.len() % options.lengths.len()];
-                let Some(path) = sample_path(checker, &mut rng, start, length, center, half, options.max_tries) else { continue };
-                cases.push(SampledCase {
-                    theta0: start.theta,
-                    human_path: path,
-                    length: f64::from(length),
-                    window_center: [center.x, center.y],
-                });
-            }
+        if let Some(center) = draw_window(map, &free, &mut rng, options, 1) {
+            cases_in_window(map, checker, &mut rng, center, options, &mut cases, n);
         }
     }
     Ok(cases)
+}
+
+/// The free cells of `map`, where window centres are drawn.
+pub fn free_cells(map: &Map) -> Vec<(i64, i64)> {
+    (0..map.height() as i64)
+        .flat_map(|iy| (0..map.width() as i64).map(move |ix| (ix, iy)))
+        .filter(|&(ix, iy)| !map.blocked(ix, iy))
+        .collect()
+}
+
+/// A window centre: a free cell whose window is at least `min_window_free` free, within
+/// `tries` draws.
+pub fn draw_window(map: &Map, free_cells: &[(i64, i64)], rng: &mut ChaCha8Rng, options: &SamplingOptions, tries: usize) -> Option<Point2<f64>> {
+    if free_cells.is_empty() {
+        return None;
+    }
+    (0..tries).find_map(|_| {
+        let (cx, cy) = free_cells[rng.random_range(0..free_cells.len())];
+        let center = map.cell_center(cx, cy);
+        (window_free_fraction(map, center, options.window) >= options.min_window_free).then_some(center)
+    })
+}
+
+/// Draws up to `starts_per_window × paths_per_start` cases in the window around `center`,
+/// appending to `out` until it holds `limit`. Lengths cycle with `out.len()`.
+pub fn cases_in_window(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8Rng, center: Point2<f64>, options: &SamplingOptions, out: &mut Vec<SampledCase>, limit: usize) {
+    let half = 0.5 * options.window;
+    for _ in 0..options.starts_per_window {
+        let Some(start) = sample_start(map, checker, rng, center, half, options.max_tries) else { break };
+        for _ in 0..options.paths_per_start {
+            if out.len() >= limit || options.lengths.is_empty() {
+                return;
+            }
+            let length = options.lengths[out.len() % options.lengths.len()];
+            let Some(path) = sample_path(checker, rng, start, length, center, half, options.max_tries) else { continue };
+            out.push(SampledCase {
+                theta0: start.theta,
+                human_path: path,
+                length: f64::from(length),
+                window_center: [center.x, center.y],
+            });
+        }
+    }
 }
 
 fn window_free_fraction(map: &Map, center: Point2<f64>, size: f64) -> f64 {

@@ -13,7 +13,7 @@
 
 use crate::collision::CollisionChecker;
 use crate::deviation::{Deviation, InputError};
-use crate::planner::{Budget, PlanOutcome, PlanResult, rrt};
+use crate::planner::{Budget, PlanOutcome, PlanResult, PlannerKind, PlanningSettings, Predictor, guided, plan_with, rrt};
 use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
@@ -43,6 +43,9 @@ pub struct DaemonOptions {
     /// Planning threads (default: one per core).
     pub workers: Option<usize>,
     pub rrt: rrt::RrtOptions,
+    pub guided: guided::GuidedOptions,
+    /// The planner for requests that leave the choice to the service (`auto`).
+    pub default_planner: PlannerKind,
     pub max_iterations: u64,
 }
 
@@ -56,6 +59,10 @@ impl Default for DaemonOptions {
             max_budget: Some(Duration::from_millis(10)),
             workers: None,
             rrt: rrt::RrtOptions::default(),
+            guided: guided::GuidedOptions::default(),
+            // Measured (`tandem eval`): plain RRT's median is below GuidanceNet's inference
+            // time alone on every real map, so `auto` means plain RRT; guided on request.
+            default_planner: PlannerKind::Rrt,
             max_iterations: Budget::default().max_iterations,
         }
     }
@@ -70,12 +77,13 @@ pub struct ServeSummary {
 }
 
 /// Serves until SIGINT/SIGTERM or until `stop` is set. The map's collision structures live
-/// in `checker`, built once by the caller.
+/// in `checker`, built once by the caller; `predictor` (GuidanceNet on the same map) serves
+/// the guided planner, which without it is answered by plain RRT as `fallback`.
 ///
 /// The calling thread only receives: it answers malformed requests at once and queues the
 /// rest, earliest deadline first, for one planning worker per core — so a request never
 /// waits behind a whole batch.
-pub fn serve(checker: &CollisionChecker, options: &DaemonOptions, stop: &AtomicBool) -> Result<ServeSummary, ServerError> {
+pub fn serve(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, stop: &AtomicBool) -> Result<ServeSummary, ServerError> {
     let endpoint = ServerEndpoint::builder()
         .service(options.service.clone())
         .max_clients(options.max_clients)
@@ -101,7 +109,7 @@ pub fn serve(checker: &CollisionChecker, options: &DaemonOptions, stop: &AtomicB
         for _ in 0..workers {
             scope.spawn(|| {
                 while let Some(request) = queue.pop() {
-                    let counter = if answer_request(checker, options, request) { &answered } else { &failed };
+                    let counter = if answer_request(checker, predictor, options, request) { &answered } else { &failed };
                     counter.fetch_add(1, Ordering::Relaxed);
                 }
             });
@@ -200,7 +208,7 @@ impl JobQueue {
     }
 }
 
-fn answer_request(checker: &CollisionChecker, options: &DaemonOptions, request: IncomingRequest) -> bool {
+fn answer_request(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, request: IncomingRequest) -> bool {
     let id = request.request_id().0;
     let span = info_span!("request", id, planner = tracing::field::Empty, budget_us = tracing::field::Empty);
     let _guard = span.enter();
@@ -217,7 +225,7 @@ fn answer_request(checker: &CollisionChecker, options: &DaemonOptions, request: 
         waited_us = now.saturating_duration_since(request.received_at()).as_micros() as u64,
         "received"
     );
-    let plan = plan_event(checker, options, &event, now);
+    let plan = plan_event(checker, predictor, options, &event, now);
     if plan.status == PlanStatus::BadRequest {
         warn!(reason = ?plan.reason, "bad request");
     }
@@ -235,7 +243,7 @@ fn report(sent: Result<(), ServerError>) -> bool {
 }
 
 /// Plans one validated event under the deadline policy (pure: no transport).
-pub fn plan_event(checker: &CollisionChecker, options: &DaemonOptions, event: &DeviationEvent, now: MonoTime) -> BackupPlan {
+pub fn plan_event(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, event: &DeviationEvent, now: MonoTime) -> BackupPlan {
     let deadline = event.deadline();
     if deadline.has_passed() || deadline <= now {
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlinePassed));
@@ -258,13 +266,30 @@ pub fn plan_event(checker: &CollisionChecker, options: &DaemonOptions, event: &D
         warn!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
         return BackupPlan::without_path(PlanStatus::NoPlan, None);
     }
-    // No model is loaded in this daemon: a request for the guided planner is answered by the
-    // fallback, and says so.
-    let status_found = if event.planner() == PlannerPreference::Guided { PlanStatus::Fallback } else { PlanStatus::Ok };
-    tracing::Span::current().record("planner", "rrt");
-    let result = rrt::plan(checker, &deviation, &options.rrt, Budget { time: budget, max_iterations: options.max_iterations }, event.seed());
-    debug!(time_ms = result.stats.time_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
-    to_backup_plan(&deviation, checker, &result, Planner::Rrt, status_found)
+    let kind = match event.planner() {
+        PlannerPreference::Rrt => PlannerKind::Rrt,
+        PlannerPreference::Guided => PlannerKind::Guided,
+        _ => options.default_planner,
+    };
+    tracing::Span::current().record("planner", kind.name());
+    let settings = PlanningSettings {
+        kind,
+        budget: Budget { time: budget, max_iterations: options.max_iterations },
+        seed: event.seed(),
+        rrt: options.rrt,
+        guided: options.guided,
+        ..PlanningSettings::default()
+    };
+    // Without a model, or when the prediction fails, plan_with answers with plain RRT and
+    // says so: the plan goes out as `fallback`, never as a guided one.
+    let result = plan_with(checker, &deviation, &settings, predictor);
+    debug!(time_ms = result.stats.time_ms, inference_ms = ?result.stats.inference_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
+    let (planner, status_found) = match (kind, &result.fallback) {
+        (PlannerKind::Guided, None) => (Planner::Guided, PlanStatus::Ok),
+        (PlannerKind::Guided, Some(_)) => (Planner::Rrt, PlanStatus::Fallback),
+        _ => (Planner::Rrt, PlanStatus::Ok),
+    };
+    to_backup_plan(&deviation, checker, &result, planner, status_found)
 }
 
 fn input_reason(e: &InputError) -> ErrorReason {

@@ -13,10 +13,14 @@
 pub mod cases;
 pub mod collision;
 pub mod daemon;
+pub mod dataset;
 pub mod deviation;
+pub mod eval;
+pub mod guidance;
 pub mod map;
 pub mod plan;
 pub mod planner;
+pub mod plot;
 pub mod record;
 pub mod render;
 pub mod system;

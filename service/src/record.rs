@@ -76,6 +76,10 @@ impl PlanRecord {
         record.stats = result.stats.clone();
         match &result.outcome {
             PlanOutcome::Found(plan) => {
+                if let Some(why) = &result.fallback {
+                    record.status = Status::Fallback;
+                    record.reason = Some(format!("found by plain RRT: {why}"));
+                }
                 record.waypoints = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
                 record.robot_path = plan.robot_path(deviation, system).iter().map(|p| [p.x, p.y]).collect();
                 record.theta_at_vertices = plan.theta_at_vertices(deviation);

@@ -71,3 +71,100 @@ fn generate_sample_plan_and_render_end_to_end() {
     assert!(png.width() > 500 && png.height() > 500);
     assert!(std::fs::read_to_string(p("plans.svg")).unwrap().contains("<polyline"));
 }
+
+fn run_ok(args: &[&str]) -> Output {
+    let out = tandem(args);
+    assert!(out.status.success(), "tandem {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn shard_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "safetensors"))
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .collect();
+    files.sort();
+    files
+}
+
+/// dataset → train → plan with the model → eval, as a user chains them, on a tiny scale;
+/// the dataset is deterministic and its shards together are the full run.
+#[test]
+fn dataset_train_plan_and_eval_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).display().to_string();
+    let small = ["--generated", "3", "--windows", "2", "--starts", "4", "--paths", "2", "--windows-per-shard", "1"];
+    let dataset = |out: &str, extra: &[&str]| {
+        let mut args = vec!["dataset", "--out", out];
+        args.extend(small);
+        args.extend(extra);
+        run_ok(&args)
+    };
+    dataset(&p("full"), &[]);
+    dataset(&p("again"), &[]);
+    dataset(&p("part0"), &["--shard", "0/2"]);
+    dataset(&p("part1"), &["--shard", "1/2"]);
+    let full = shard_files(&dir.path().join("full"));
+    assert!(full.len() >= 4, "one shard file per window");
+    assert_eq!(full, shard_files(&dir.path().join("again")), "same seed, same dataset");
+    let mut parts = shard_files(&dir.path().join("part0"));
+    parts.extend(shard_files(&dir.path().join("part1")));
+    parts.sort();
+    assert_eq!(full, parts, "the shards together are the full run");
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("full/manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["label_planner"], "lattice");
+    assert_eq!(manifest["maps"].as_array().unwrap().len(), 3);
+
+    // Training on the shards reads them as one; validation is the last building.
+    let out = run_ok(&["train", "--data", &p("part0"), &p("part1"), "--out", &p("model"), "--epochs", "2", "--seed", "3"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("generated:seed=103"));
+    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("model/model.json")).unwrap()).unwrap();
+    assert_eq!(card["training"]["validation_maps"][0], "generated:seed=103");
+    assert!(card["training"]["command"].as_str().unwrap().contains("train"));
+    assert!(card["val_error_deg"].as_f64().unwrap().is_finite());
+    let csv = std::fs::read_to_string(dir.path().join("model/metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "a header and one line per epoch");
+
+    // The trained model guides the planner; the plan carries its inference time.
+    let plan = json(&tandem(&["plan", "--planner", "guided", "--model", &p("model"), "--seed", "4"]));
+    assert_eq!(plan["planner"], "guided");
+    assert_eq!(plan["status"], "ok");
+    assert!(plan["stats"]["inference_ms"].as_f64().unwrap() > 0.0);
+    assert!(plan["stats"]["time_ms"].as_f64().unwrap() >= plan["stats"]["inference_ms"].as_f64().unwrap());
+
+    // A corrupt weights file is a clear error, not a panic and not a silent fallback.
+    std::fs::create_dir_all(dir.path().join("broken")).unwrap();
+    std::fs::copy(dir.path().join("model/model.json"), dir.path().join("broken/model.json")).unwrap();
+    let weights = std::fs::read(dir.path().join("model/model.safetensors")).unwrap();
+    std::fs::write(dir.path().join("broken/model.safetensors"), &weights[..weights.len() / 2]).unwrap();
+    let out = tandem(&["plan", "--planner", "guided", "--model", &p("broken")]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("model.safetensors") && err.contains("corrupt"), "{err}");
+
+    // Evaluation on a building the model never saw: statistics, every plan, the figure.
+    run_ok(&["eval", "--model", &p("model"), "--test-maps", "generated:seed=9", "--n", "6", "--seeds", "2", "--out", &p("results.json"), "--plot", &p("fig2.svg")]);
+    let results: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
+    let comparisons = results["comparisons"].as_array().unwrap();
+    assert!(comparisons.iter().any(|c| c["length"].is_null()), "an all-lengths entry");
+    let plans = results["plans"].as_array().unwrap();
+    assert!(!plans.is_empty());
+    for plan in plans {
+        assert!(plan["case"].is_u64() && plan["seed"].is_u64());
+        assert!(plan["planner"] == "rrt" || plan["planner"] == "guided");
+    }
+    assert!(std::fs::read_to_string(dir.path().join("fig2.svg")).unwrap().starts_with("<svg"));
+    // Testing on a training building is refused.
+    let out = tandem(&["eval", "--model", &p("model"), "--test-maps", "generated:seed=101", "--n", "2", "--out", &p("r2.json"), "--plot", &p("f2.svg")]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn guided_planning_on_defaults_uses_the_shipped_model() {
+    let plan = json(&tandem(&["plan", "--planner", "guided"]));
+    assert_eq!(plan["planner"], "guided");
+    assert_eq!(plan["status"], "ok");
+    assert!(plan["stats"]["inference_ms"].as_f64().is_some());
+}

@@ -191,3 +191,46 @@ fn guidance_must_fit_the_path() {
     let g = Guidance::new(&dev, vec![0.0, 1.0, 3.0]).unwrap();
     assert_eq!((g.at(0.5), g.at(1.5), g.at(9.0)), (0.5, 2.0, 3.0));
 }
+
+/// The paper's method end to end: the shipped GuidanceNet predicts, the guided RRT plans;
+/// every plan valid under the reference checker, on a generated floor plan and on every
+/// shared map, and the guided planner solves what the lattice finds feasible.
+#[test]
+fn guided_plans_with_the_shipped_guidancenet_are_valid() {
+    use tandem::guidance::{NetPredictor, default_model};
+    let model = default_model().unwrap();
+    let mut maps = vec![("generated:seed=1".to_string(), tandem::map::generate::default_map())];
+    for path in tandem_tests::shared_maps().unwrap_or_default() {
+        maps.push((path.display().to_string(), tandem::map::ros::load(&path).unwrap()));
+    }
+    for (name, map) in &maps {
+        let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+        let predictor = NetPredictor { model: &model, map };
+        let cases = sample_cases(map, &checker, 12, 5, &SamplingOptions::default()).unwrap();
+        let (mut feasible, mut solved) = (0, 0);
+        for (i, case) in cases.iter().enumerate() {
+            let dev = case.deviation().unwrap();
+            let result = planner::plan_with(&checker, &dev, &settings(PlannerKind::Guided, i as u64), Some(&predictor));
+            assert_eq!(result.fallback, None, "{name} case {i}: the model predicts");
+            assert!(result.stats.inference_ms.is_some_and(|t| t > 0.0 && t <= result.stats.time_ms));
+            assert_valid(map, &dev, &result.outcome, &format!("{name} case {i} guided"));
+            if planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0)).plan().is_some() {
+                feasible += 1;
+                solved += usize::from(result.plan().is_some());
+            }
+        }
+        assert!(solved as f64 >= 0.9 * feasible as f64, "{name}: guided solved {solved} of {feasible} feasible");
+    }
+}
+
+/// Without a model the guided planner still answers, by plain RRT, and says so.
+#[test]
+fn guided_without_a_model_falls_back_to_plain_rrt_and_says_so() {
+    let map = tandem::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let case = &sample_cases(&map, &checker, 1, 3, &SamplingOptions::default()).unwrap()[0];
+    let dev = case.deviation().unwrap();
+    let result = planner::plan(&checker, &dev, &settings(PlannerKind::Guided, 0));
+    assert!(result.fallback.is_some());
+    assert_valid(&map, &dev, &result.outcome, "fallback");
+}

@@ -288,3 +288,39 @@ fn a_short_soak_loses_no_response_and_leaves_no_deadline_unanswered() {
         assert!(matches!(reason, StopReason::NoValidPlan { .. }), "{reason:?}");
     }
 }
+
+/// Guided requests are planned with the shipped GuidanceNet (inference timed); with
+/// `--no-model` the same request is answered by plain RRT, marked `fallback`.
+#[test]
+fn guided_requests_use_guidancenet_and_fall_back_without_a_model() {
+    use tandem_client::{Planner, PlannerPreference};
+    let (map, checker) = checker();
+    let cases = sample_cases(&map, &checker, 8, 21, &SamplingOptions::default()).unwrap();
+    // No planning cap and a 2 s deadline: the outcome must not depend on the machine's load.
+    let guided = |case: &tandem::cases::SampledCase| event(case, Duration::from_secs(2)).with_planner(PlannerPreference::Guided);
+    let with_model = Service::start(&tandem_tests::unique_service("guided"), &["--max-budget-ms", "0"]);
+    let mut client = with_model.client();
+    let mut ok = 0;
+    for case in &cases {
+        let plan = plan_retrying(&mut client, || guided(case));
+        if plan.status == PlanStatus::Ok {
+            ok += 1;
+            assert_eq!(plan.planner, Some(Planner::Guided));
+            assert!(plan.stats.inference_ms > 0.0 && plan.stats.inference_ms <= plan.stats.time_ms);
+            assert_valid(&map, case, &plan);
+        } else {
+            assert_eq!(plan.status, PlanStatus::NoPlan, "{plan:?}");
+        }
+    }
+    assert!(ok > cases.len() / 2, "only {ok} of {} planned", cases.len());
+    drop(client);
+    drop(with_model);
+    let without = Service::start(&tandem_tests::unique_service("nomodel"), &["--no-model", "--max-budget-ms", "0"]);
+    let mut client = without.client();
+    let plan = plan_retrying(&mut client, || guided(&cases[0]));
+    if plan.is_usable() {
+        assert_eq!(plan.status, PlanStatus::Fallback);
+        assert_eq!(plan.planner, Some(Planner::Rrt));
+        assert_valid(&map, &cases[0], &plan);
+    }
+}

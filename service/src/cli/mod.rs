@@ -1,12 +1,15 @@
 //! Argument parsing and dispatch of the subcommands.
 
 mod cases;
+mod dataset;
+mod eval;
 mod load;
 mod map;
 mod monitor;
 mod plan;
 mod render;
 mod serve;
+mod train;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -39,6 +42,12 @@ enum Command {
     Load(load::LoadArgs),
     /// Run the fail-safe deadline monitor as its own process.
     Monitor(monitor::MonitorArgs),
+    /// Make GuidanceNet training data (the paper's protocol).
+    Dataset(dataset::DatasetArgs),
+    /// Plain vs guided RRT on unseen buildings: the paper's Fig. 2.
+    Eval(eval::EvalArgs),
+    /// Train GuidanceNet on a dataset.
+    Train(train::TrainArgs),
     /// Generated floor plans.
     #[command(subcommand)]
     Map(map::MapCommand),
@@ -53,6 +62,9 @@ pub fn run() -> Result<ExitCode> {
         Command::Serve(args) => serve::run(args),
         Command::Load(args) => load::run(args),
         Command::Monitor(args) => monitor::run(args),
+        Command::Dataset(args) => dataset::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
     }
 }
 
@@ -110,8 +122,13 @@ fn write_json<T: serde::Serialize>(value: &T, out: Option<&Path>) -> Result<()> 
             std::fs::write(path, text + "\n").with_context(|| format!("{}: cannot write", path.display()))
         }
         None => {
-            println!("{text}");
-            Ok(())
+            // A reader that stops early (`tandem plan | head`) is not an error, and must
+            // not be a panic either, as `println!` would make it.
+            use std::io::Write;
+            match writeln!(std::io::stdout().lock(), "{text}") {
+                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("cannot write to stdout"),
+                _ => Ok(()),
+            }
         }
     }
 }

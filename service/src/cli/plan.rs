@@ -10,7 +10,10 @@ use std::time::Duration;
 use tandem::cases::{SamplingOptions, sample_cases};
 use tandem::collision::CollisionChecker;
 use tandem::deviation::Deviation;
-use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
+use tandem::guidance::{NetPredictor, load_model};
+use tandem::map::Map;
+use tandem::planner::{self, Budget, PlannerKind, PlanningSettings, Predictor};
+use tandem_models::GuidanceModel;
 use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord, Status};
 use tandem::system::SystemParams;
 
@@ -33,6 +36,9 @@ pub struct PlanArgs {
     out: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = PlannerKind::Rrt)]
     planner: PlannerKind,
+    /// GuidanceNet model directory for `--planner guided` (default: the shipped model).
+    #[arg(long)]
+    model: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Time budget per deviation (ms); the lattice ignores it.
@@ -74,13 +80,28 @@ pub fn run(args: PlanArgs) -> Result<ExitCode> {
         max_iterations: args.max_iterations,
     };
     let settings = PlanningSettings { kind: args.planner, budget, seed: args.seed, ..Default::default() };
+    let model = guidance_model(args.planner, args.model.as_deref())?;
     match &args.cases {
-        Some(path) => plan_cases(&args, path.clone(), settings),
-        None => plan_one(&args, settings),
+        Some(path) => plan_cases(&args, path.clone(), settings, model.as_ref()),
+        None => plan_one(&args, settings, model.as_ref()),
     }
 }
 
-fn plan_one(args: &PlanArgs, settings: PlanningSettings) -> Result<ExitCode> {
+/// The model the guided planner needs (`None` for the other planners); a missing or
+/// corrupt model directory is an error, never a silent fallback.
+pub(super) fn guidance_model(kind: PlannerKind, dir: Option<&std::path::Path>) -> Result<Option<GuidanceModel>> {
+    if kind != PlannerKind::Guided {
+        return Ok(None);
+    }
+    let label = dir.map_or_else(|| "the shipped model".to_string(), |d| d.display().to_string());
+    load_model(dir).map(Some).with_context(|| format!("cannot load GuidanceNet from {label}"))
+}
+
+fn predictor<'a>(model: Option<&'a GuidanceModel>, map: &'a Map) -> Option<NetPredictor<'a>> {
+    model.map(|model| NetPredictor { model, map })
+}
+
+fn plan_one(args: &PlanArgs, settings: PlanningSettings, model: Option<&GuidanceModel>) -> Result<ExitCode> {
     let map_ref = MapRef::from_option(args.map.as_deref());
     let map = load_map(&map_ref)?;
     let system = args.footprint.system()?.unwrap_or_default();
@@ -103,19 +124,20 @@ fn plan_one(args: &PlanArgs, settings: PlanningSettings) -> Result<ExitCode> {
         }
         _ => bail!("give both --start X,Y,THETA and --path X,Y ..., or neither"),
     };
-    let record = plan_record(&checker, &map_ref, &system, theta0, human_path, &settings);
+    let predictor = predictor(model, &map);
+    let record = plan_record(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &map_ref, &system, theta0, human_path, &settings);
     write_json(&record, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn plan_record(checker: &CollisionChecker, map_ref: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, settings: &PlanningSettings) -> PlanRecord {
+fn plan_record(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, map_ref: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, settings: &PlanningSettings) -> PlanRecord {
     match Deviation::from_pairs(theta0, &human_path) {
-        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, settings.kind.name(), &planner::plan(checker, &dev, settings)),
+        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, settings.kind.name(), &planner::plan_with(checker, &dev, settings, predictor)),
         Err(e) => PlanRecord::bad_request(map_ref, system, theta0, human_path, settings.kind.name(), e.to_string()),
     }
 }
 
-fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings) -> Result<ExitCode> {
+fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings, model: Option<&GuidanceModel>) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
     let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file (expected {{\"cases\": [...]}})", path.display()))?;
     let map_ref = MapRef::resolve(args.map.as_deref(), file.map.as_deref())?;
@@ -125,6 +147,8 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings) -> Res
         None => file.system.unwrap_or_default(),
     };
     let checker = build_checker(&map, &system, args.footprint.margin)?;
+    let predictor = predictor(model, &map);
+    let predictor = predictor.as_ref().map(|p| p as &dyn Predictor);
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build()?;
     let bar = progress_bar(file.cases.len() as u64, "planning");
@@ -135,7 +159,7 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings) -> Res
             .map(|(i, raw)| {
                 let case_settings = PlanningSettings { seed: settings.seed.wrapping_add(i as u64), ..settings };
                 let mut record = match serde_json::from_value::<CaseSpec>(raw.clone()) {
-                    Ok(c) => plan_record(&checker, &map_ref, &system, c.theta0, c.human_path, &case_settings),
+                    Ok(c) => plan_record(&checker, predictor, &map_ref, &system, c.theta0, c.human_path, &case_settings),
                     Err(e) => PlanRecord::bad_request(&map_ref, &system, f64::NAN, Vec::new(), settings.kind.name(), format!("case {i}: {e}")),
                 };
                 record.case = Some(i);

@@ -7,6 +7,8 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 use tandem::daemon::{DaemonOptions, serve};
+use tandem::guidance::NetPredictor;
+use tandem::planner::{PlannerKind, Predictor};
 use tandem::record::MapRef;
 
 #[derive(Debug, clap::Args)]
@@ -28,6 +30,15 @@ pub struct ServeArgs {
     /// Planning threads (default: one per core).
     #[arg(long)]
     workers: Option<usize>,
+    /// GuidanceNet model directory (default: the shipped model).
+    #[arg(long, conflicts_with = "no_model")]
+    model: Option<PathBuf>,
+    /// Load no model: guided requests are answered by plain RRT as `fallback`.
+    #[arg(long)]
+    no_model: bool,
+    /// Planner for requests that leave the choice to the service.
+    #[arg(long, value_enum, default_value_t = DaemonOptions::default().default_planner)]
+    default_planner: PlannerKind,
     #[command(flatten)]
     footprint: FootprintArgs,
 }
@@ -46,10 +57,21 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
             ms => Some(Duration::try_from_secs_f64(ms / 1e3).context("--max-budget-ms must be ≥ 0")?),
         },
         workers: args.workers,
+        default_planner: args.default_planner,
         ..Default::default()
     };
-    eprintln!("tandem serve: map {}, service `{}` (Ctrl-C to stop)", map_ref.label(), args.service);
-    let summary = serve(&checker, &options, &AtomicBool::new(false)).context("the planner service failed")?;
+    if options.default_planner == PlannerKind::Lattice {
+        anyhow::bail!("--default-planner lattice: the lattice has no time bound and never serves requests");
+    }
+    let model = if args.no_model { None } else { super::plan::guidance_model(PlannerKind::Guided, args.model.as_deref())? };
+    let predictor = model.as_ref().map(|model| NetPredictor { model, map: &map });
+    eprintln!(
+        "tandem serve: map {}, service `{}`, guidance {} (Ctrl-C to stop)",
+        map_ref.label(),
+        args.service,
+        args.model.as_ref().map_or_else(|| if args.no_model { "off".to_string() } else { "shipped model".to_string() }, |d| d.display().to_string())
+    );
+    let summary = serve(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &options, &AtomicBool::new(false)).context("the planner service failed")?;
     eprintln!("served {} requests, answered {}", summary.requests, summary.answered);
     Ok(ExitCode::SUCCESS)
 }

@@ -56,6 +56,15 @@ pub enum GridError {
     BadWindow(f64),
 }
 
+/// `x.floor() as i64` without the `floor` call: the default x86-64 target has no SSE4.1
+/// rounding instruction, so `floor` is a libm call, and this runs for every point sample
+/// of GuidanceNet's image. Same result for every input: the cast saturates (absurd
+/// coordinates stay outside the grid instead of wrapping) and NaN gives 0 either way.
+pub(crate) fn floor_to_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x { t.saturating_sub(1) } else { t }
+}
+
 impl Map {
     /// Builds a map from bottom-up cells (`cells[iy * width + ix]`).
     pub fn from_cells(
@@ -132,10 +141,7 @@ impl Map {
     /// The cell containing world point `p` (cells are closed squares, so a point on a shared
     /// edge lies in both; this returns the one to its upper right).
     pub fn cell_of(&self, p: Point2<f64>) -> (i64, i64) {
-        let fx = ((p.x - self.origin.x) / self.resolution).floor();
-        let fy = ((p.y - self.origin.y) / self.resolution).floor();
-        // Saturating casts keep absurd coordinates outside the grid instead of wrapping.
-        (fx as i64, fy as i64)
+        (floor_to_i64((p.x - self.origin.x) / self.resolution), floor_to_i64((p.y - self.origin.y) / self.resolution))
     }
 
     /// World position of the centre of cell `(ix, iy)`.

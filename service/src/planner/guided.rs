@@ -25,7 +25,11 @@ pub struct GuidedOptions {
 
 impl Default for GuidedOptions {
     fn default() -> Self {
-        Self { guided_share: 0.7, sigma: 0.25, rrt: RrtOptions::default() }
+        // Chosen on the shipped model's validation buildings (generated seeds 113, 114;
+        // `tandem eval --guided-share --sigma`): 0.7/0.25 concentrated the tree on a wrong
+        // prediction (search 3× slower than plain RRT); 0.5/0.5 left the search as fast as
+        // plain RRT's and was best on the slowest tenth.
+        Self { guided_share: 0.5, sigma: 0.5, rrt: RrtOptions::default() }
     }
 }
 

@@ -48,6 +48,7 @@ pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &Lattice
             tree_size: states,
             collision_checks: motion.checks,
         },
+        fallback: None,
     };
     let c0 = match precheck(&mut motion, deviation) {
         Ok(c) => c,

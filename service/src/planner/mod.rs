@@ -1,4 +1,5 @@
-//! Planners: plain RRT (SPEC §7), the lattice reference search, and what they share.
+//! Planners: plain RRT and guided RRT (SPEC §7), the lattice reference search, and what
+//! they share.
 
 pub mod guided;
 pub mod lattice;
@@ -18,6 +19,8 @@ pub enum PlannerKind {
     Rrt,
     /// Resolution-complete dynamic programming over a fine (s, θ) lattice: the yardstick.
     Lattice,
+    /// RRT biased towards GuidanceNet's predicted orientations (the paper's method).
+    Guided,
 }
 
 impl PlannerKind {
@@ -25,6 +28,7 @@ impl PlannerKind {
         match self {
             PlannerKind::Rrt => "rrt",
             PlannerKind::Lattice => "lattice",
+            PlannerKind::Guided => "guided",
         }
     }
 }
@@ -84,6 +88,8 @@ impl NoPlanReason {
 pub struct PlanResult {
     pub outcome: PlanOutcome,
     pub stats: PlanStats,
+    /// Set when the guided planner could not run and plain RRT answered instead: why.
+    pub fallback: Option<String>,
 }
 
 impl PlanResult {
@@ -103,6 +109,8 @@ pub struct PlanningSettings {
     pub seed: u64,
     pub rrt: rrt::RrtOptions,
     pub lattice: lattice::LatticeOptions,
+    /// Options of the guided planner (its own RRT options included).
+    pub guided: guided::GuidedOptions,
 }
 
 impl Default for PlanningSettings {
@@ -113,15 +121,51 @@ impl Default for PlanningSettings {
             seed: 0,
             rrt: rrt::RrtOptions::default(),
             lattice: lattice::LatticeOptions::default(),
+            guided: guided::GuidedOptions::default(),
         }
     }
 }
 
-/// Plans one deviation with the chosen planner.
+/// Predicts the system's orientation at each vertex of a deviation's human path: the guided
+/// planner's oracle (GuidanceNet in [`crate::guidance`]; anything else in tests).
+pub trait Predictor: Sync {
+    /// θ̂ at each path vertex, world frame, unwrapped, starting at θ0.
+    fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String>;
+}
+
+/// Plans one deviation with the chosen planner. The guided planner needs no predictor
+/// here: without one it answers with plain RRT and says so in [`PlanResult::fallback`];
+/// use [`plan_with`] to give it one.
 pub fn plan(checker: &CollisionChecker, deviation: &Deviation, settings: &PlanningSettings) -> PlanResult {
+    plan_with(checker, deviation, settings, None)
+}
+
+/// [`plan`], with the predictor the guided planner uses. The guided plan's time starts
+/// before the inference, so it includes it (SPEC §7).
+pub fn plan_with(checker: &CollisionChecker, deviation: &Deviation, settings: &PlanningSettings, predictor: Option<&dyn Predictor>) -> PlanResult {
     match settings.kind {
         PlannerKind::Rrt => rrt::plan(checker, deviation, &settings.rrt, settings.budget, settings.seed),
         PlannerKind::Lattice => lattice::plan(checker, deviation, &settings.lattice),
+        PlannerKind::Guided => {
+            let start = Instant::now();
+            let guidance = match predictor {
+                None => Err("no guidance model loaded".to_string()),
+                Some(p) => p.predict(deviation).and_then(|theta| guided::Guidance::new(deviation, theta).map_err(|e| e.to_string())),
+            };
+            match guidance {
+                Ok(g) => {
+                    let inference_ms = elapsed_ms(start);
+                    guided::plan(checker, deviation, &g, &settings.guided, settings.budget, settings.seed, start, inference_ms)
+                }
+                Err(why) => {
+                    tracing::debug!(%why, "guided planner unavailable: plain RRT answers");
+                    let options = settings.guided.rrt;
+                    let mut result = rrt::search(checker, deviation, &options, settings.budget, settings.seed, &mut rrt::UniformSampler { length: deviation.path.length(), goal_bias: options.goal_bias }, &[], start);
+                    result.fallback = Some(why);
+                    result
+                }
+            }
+        }
     }
 }
 
@@ -129,7 +173,7 @@ pub fn plan(checker: &CollisionChecker, deviation: &Deviation, settings: &Planni
 pub fn plan_raw(checker: &CollisionChecker, theta0: f64, human_path: &[[f64; 2]], settings: &PlanningSettings) -> PlanResult {
     match Deviation::from_pairs(theta0, human_path) {
         Ok(d) => plan(checker, &d, settings),
-        Err(e) => PlanResult { outcome: PlanOutcome::BadInput(e), stats: PlanStats::default() },
+        Err(e) => PlanResult { outcome: PlanOutcome::BadInput(e), stats: PlanStats::default(), fallback: None },
     }
 }
 

@@ -95,6 +95,7 @@ pub fn search(
             tree_size,
             collision_checks: motion.checks,
         },
+        fallback: None,
     };
     let c0 = match precheck(&mut motion, deviation) {
         Ok(c) => c,

@@ -1,0 +1,296 @@
+//! `tandem eval`: the paper's Fig. 2 protocol — plain vs guided RRT on buildings the
+//! network never saw, same budget, same machine, interleaved, several seeds each.
+
+use super::{build_checker, load_map, progress_bar, write_json};
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+use tandem::cases::{SamplingOptions, sample_cases};
+use tandem::collision::CollisionChecker;
+use tandem::deviation::Deviation;
+use tandem::eval::{AngularError, Comparison, Run, compare};
+use tandem::guidance::NetPredictor;
+use tandem::planner::guided::GuidedOptions;
+use tandem::planner::{Budget, PlannerKind, PlanningSettings, lattice, plan_with};
+use tandem::plot::fig2_svg;
+use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
+use tandem::system::SystemParams;
+use tandem_models::GuidanceModel;
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Buildings the model was trained on (default: those its model.json names); a test
+    /// map among them is refused.
+    #[arg(long, num_args = 1..)]
+    train_maps: Vec<String>,
+    /// Buildings to test on (ROS YAML or `generated:seed=N`); the built-in floor plan when absent.
+    #[arg(long, num_args = 1..)]
+    test_maps: Vec<String>,
+    /// GuidanceNet model directory (default: the shipped model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Deviations to use (the format of `tandem plan --cases`; one test map only) instead
+    /// of sampled ones.
+    #[arg(long)]
+    cases: Option<PathBuf>,
+    /// Sampled deviations per test map.
+    #[arg(long, default_value_t = 150)]
+    n: usize,
+    /// Seed of the deviation sampling.
+    #[arg(long, default_value_t = 1)]
+    case_seed: u64,
+    /// Planner seeds per deviation (each planner runs once per seed).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Time budget per run (ms), inference included.
+    #[arg(long, default_value_t = 100.0)]
+    budget_ms: f64,
+    /// Results file.
+    #[arg(long, default_value = "tandem-eval/results.json")]
+    out: PathBuf,
+    /// The figure (SVG, or PNG when the name ends in .png).
+    #[arg(long, default_value = "tandem-eval/fig2.svg")]
+    plot: PathBuf,
+    /// Guided RRT: share of samples drawn near the prediction.
+    #[arg(long, default_value_t = GuidedOptions::default().guided_share)]
+    guided_share: f64,
+    /// Guided RRT: standard deviation of θ around the prediction (rad).
+    #[arg(long, default_value_t = GuidedOptions::default().sigma)]
+    sigma: f64,
+    /// Parallel runs; 1 (the default) keeps timings clean.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+}
+
+/// What one test map gave.
+struct MapOutcome {
+    label: String,
+    cases: usize,
+    feasible: usize,
+    runs: Vec<Run>,
+    plans: Vec<PlanRecord>,
+    predictions: Vec<(Vec<f64>, Vec<f64>)>,
+}
+
+pub fn run(args: EvalArgs) -> Result<ExitCode> {
+    let model = super::plan::guidance_model(PlannerKind::Guided, args.model.as_deref())?.context("no model")?;
+    let train_maps = if args.train_maps.is_empty() { card_train_maps(&model) } else { args.train_maps.clone() };
+    let test_maps: Vec<MapRef> = if args.test_maps.is_empty() {
+        vec![MapRef::default_generated()]
+    } else {
+        args.test_maps.iter().map(|m| MapRef::parse(m)).collect::<Result<_, _>>()?
+    };
+    for t in &test_maps {
+        if train_maps.iter().any(|m| same_map(m, &t.label())) {
+            bail!("test map {} is a training map of this model: test on a building it never saw", t.label());
+        }
+    }
+    if args.cases.is_some() && test_maps.len() != 1 {
+        bail!("--cases goes with exactly one test map");
+    }
+    let budget = Budget {
+        time: Duration::try_from_secs_f64(args.budget_ms / 1e3).context("--budget-ms must be a non-negative number")?,
+        max_iterations: Budget::default().max_iterations,
+    };
+    if !((0.0..=1.0).contains(&args.guided_share) && args.sigma.is_finite() && args.sigma > 0.0) {
+        bail!("--guided-share must be in [0, 1] and --sigma a positive angle");
+    }
+    let guided = GuidedOptions { guided_share: args.guided_share, sigma: args.sigma, ..GuidedOptions::default() };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.jobs.max(1)).build()?;
+    let mut outcomes = Vec::new();
+    for map_ref in &test_maps {
+        let map = load_map(map_ref)?;
+        let system = SystemParams::default();
+        let checker = build_checker(&map, &system, tandem::collision::CheckerOptions::default().safety_margin)?;
+        let cases = match &args.cases {
+            Some(path) => read_cases(path)?,
+            None => sample_cases(&map, &checker, args.n, args.case_seed, &SamplingOptions::default())
+                .with_context(|| format!("cannot sample deviations on {}", map_ref.label()))?
+                .into_iter()
+                .map(|c| CaseSpec { theta0: c.theta0, human_path: c.human_path })
+                .collect(),
+        };
+        let predictor = NetPredictor { model: &model, map: &map };
+        let bar = progress_bar(cases.len() as u64, &format!("eval {}", map_ref.label()));
+        let per_case: Vec<CaseOutcome> = pool.install(|| {
+            cases
+                .par_iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let got = eval_case(&checker, map_ref, &predictor, i, c, budget, guided, args.seeds);
+                    bar.inc(1);
+                    got
+                })
+                .collect()
+        });
+        bar.finish_and_clear();
+        let mut outcome = MapOutcome { label: map_ref.label(), cases: cases.len(), feasible: 0, runs: Vec::new(), plans: Vec::new(), predictions: Vec::new() };
+        for c in per_case {
+            if let Some(p) = c.prediction {
+                outcome.feasible += 1;
+                outcome.predictions.push(p);
+            }
+            outcome.runs.extend(c.runs);
+            outcome.plans.extend(c.plans);
+        }
+        print_map(&outcome, args.budget_ms);
+        outcomes.push(outcome);
+    }
+    // Over all maps, cases are numbered on: case k of the second map is not case k of the first.
+    let mut all_runs: Vec<Run> = Vec::new();
+    let mut offset = 0;
+    for o in &outcomes {
+        all_runs.extend(o.runs.iter().map(|r| Run { case: r.case + offset, ..r.clone() }));
+        offset += o.cases;
+    }
+    let all = compare(&all_runs, args.budget_ms);
+    let all_predictions: Vec<(Vec<f64>, Vec<f64>)> = outcomes.iter().flat_map(|o| o.predictions.iter().cloned()).collect();
+    let results = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "model": {
+            "dir": args.model.as_ref().map_or_else(|| tandem::guidance::DEFAULT_MODEL_DIR.to_string(), |d| d.display().to_string()),
+            "val_error_deg": model.card().val_error_deg,
+            "training": model.card().training,
+        },
+        "train_maps": train_maps,
+        "test_maps": test_maps.iter().map(MapRef::label).collect::<Vec<_>>(),
+        "budget_ms": args.budget_ms,
+        "guided_options": guided,
+        "seeds": args.seeds,
+        "protocol": "per deviation: lattice marks infeasible (skipped); then for each seed plain and guided RRT, order alternating; time includes inference; a failure counts as the budget",
+        "machine": { "cpus": std::thread::available_parallelism().map_or(1, |n| n.get()), "jobs": args.jobs },
+        "angular_error": AngularError::of(&all_predictions),
+        "angular_error_of_theta0_throughout": AngularError::of(&theta0_baseline(&all_predictions)),
+        "comparisons": all,
+        "per_map": outcomes.iter().map(|o| serde_json::json!({
+            "map": o.label,
+            "cases": o.cases,
+            "feasible": o.feasible,
+            "angular_error": AngularError::of(&o.predictions),
+            "angular_error_of_theta0_throughout": AngularError::of(&theta0_baseline(&o.predictions)),
+            "comparisons": compare(&o.runs, args.budget_ms),
+        })).collect::<Vec<_>>(),
+        "plans": outcomes.iter().flat_map(|o| o.plans.iter()).collect::<Vec<_>>(),
+    });
+    write_json(&results, Some(&args.out))?;
+    let maps: Vec<String> = test_maps.iter().map(|m| short_name(&m.label())).collect();
+    let subtitle = format!("test: {} — {} deviations, {} seeds, budget {} ms", maps.join(", "), outcomes.iter().map(|o| o.feasible).sum::<usize>(), args.seeds, args.budget_ms);
+    write_plot(&fig2_svg(&all, "Time to a valid backup plan on unseen buildings", &subtitle), &args.plot)?;
+    eprintln!("wrote {} and {}", args.out.display(), args.plot.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The results of one deviation: `prediction` (θ̂, lattice label) is `None` when the lattice
+/// marks it infeasible, and then nothing runs.
+struct CaseOutcome {
+    prediction: Option<(Vec<f64>, Vec<f64>)>,
+    runs: Vec<Run>,
+    plans: Vec<PlanRecord>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval_case(checker: &CollisionChecker, map_ref: &MapRef, predictor: &NetPredictor<'_>, case: usize, spec: &CaseSpec, budget: Budget, guided: GuidedOptions, seeds: u64) -> CaseOutcome {
+    let empty = CaseOutcome { prediction: None, runs: Vec::new(), plans: Vec::new() };
+    let Ok(deviation) = Deviation::from_pairs(spec.theta0, &spec.human_path) else { return empty };
+    let Some(label) = lattice::plan(checker, &deviation, &lattice::LatticeOptions::default()).plan().map(|p| p.theta_at_vertices(&deviation)) else { return empty };
+    let prediction = predictor.predict_thetas(&deviation).unwrap_or_default();
+    let length = deviation.path.length().round() as u32;
+    let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
+    for seed in 0..seeds {
+        let order = if (case as u64 + seed).is_multiple_of(2) { [PlannerKind::Rrt, PlannerKind::Guided] } else { [PlannerKind::Guided, PlannerKind::Rrt] };
+        for kind in order {
+            let settings = PlanningSettings { kind, budget, seed, guided, ..PlanningSettings::default() };
+            let result = plan_with(checker, &deviation, &settings, Some(predictor));
+            out.runs.push(Run {
+                case,
+                length,
+                seed,
+                planner: kind.name(),
+                success: result.plan().is_some() && result.fallback.is_none(),
+                time_ms: result.stats.time_ms,
+                inference_ms: result.stats.inference_ms,
+                iterations: result.stats.iterations,
+                collision_checks: result.stats.collision_checks,
+            });
+            let mut record = PlanRecord::from_result(map_ref, checker.system(), &deviation, kind.name(), &result);
+            record.case = Some(case);
+            record.seed = Some(seed);
+            out.plans.push(record);
+        }
+    }
+    out
+}
+
+fn read_cases(path: &Path) -> Result<Vec<CaseSpec>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file", path.display()))?;
+    file.cases
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| serde_json::from_value(c).with_context(|| format!("{}: case {i} is malformed", path.display())))
+        .collect()
+}
+
+/// The trivial prediction "no rotation" (θ0 at every vertex) beside each label: the
+/// yardstick for the network's angular error.
+fn theta0_baseline(predictions: &[(Vec<f64>, Vec<f64>)]) -> Vec<(Vec<f64>, Vec<f64>)> {
+    predictions.iter().map(|(_, label)| (vec![label.first().copied().unwrap_or(0.0); label.len()], label.clone())).collect()
+}
+
+/// The training maps a model card records (`tandem train` writes `training.train_maps`).
+fn card_train_maps(model: &GuidanceModel) -> Vec<String> {
+    model.card().training.get("train_maps").and_then(|v| serde_json::from_value(v.clone()).ok()).unwrap_or_default()
+}
+
+/// Whether two map labels name the same map file (paths compared after resolving).
+fn same_map(a: &str, b: &str) -> bool {
+    let canon = |s: &str| std::fs::canonicalize(s).map_or_else(|_| s.to_string(), |p| p.display().to_string());
+    a == b || canon(a) == canon(b)
+}
+
+fn short_name(label: &str) -> String {
+    Path::new(label).file_stem().map_or_else(|| label.to_string(), |s| s.to_string_lossy().into_owned())
+}
+
+fn write_plot(svg: &str, path: &Path) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    let bytes = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) { tandem::render::rasterize(svg)? } else { svg.as_bytes().to_vec() };
+    std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Per-length summary on stderr.
+fn print_map(o: &MapOutcome, budget_ms: f64) {
+    eprintln!("{}: {} deviations, {} feasible (lattice)", o.label, o.cases, o.feasible);
+    if let Some(e) = AngularError::of(&o.predictions) {
+        let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);
+        eprintln!("  GuidanceNet angular error vs lattice plans: mean {:.1}°, median {:.1}° (θ0 throughout: mean {base:.1}°)", e.mean_deg, e.median_deg);
+    }
+    for c in compare(&o.runs, budget_ms) {
+        print_comparison(&c);
+    }
+}
+
+fn print_comparison(c: &Comparison) {
+    let med = |s: &tandem::eval::PlannerStats| s.time_ms.map_or("-".into(), |q| format!("{:.2}", q.median));
+    let slow = |name: &str, s: &Option<tandem::eval::Slowest>| {
+        s.as_ref().map_or(String::new(), |s| format!(", slowest {name} ({} cases) {:.2} vs {:.2} ms = {:.2}×", s.cases, s.rrt_median_ms, s.guided_median_ms, s.speedup))
+    };
+    let slow = slow("half", &c.slowest_half) + &slow("tenth", &c.slowest_tenth);
+    eprintln!(
+        "  l = {}: {} cases, median rrt {} ms ({:.0} %), guided {} ms ({:.0} %, inference {} ms), speedup {} (search alone {}){}",
+        c.length.map_or("all".into(), |l| l.to_string()),
+        c.cases,
+        med(&c.rrt),
+        c.rrt.success_rate * 100.0,
+        med(&c.guided),
+        c.guided.success_rate * 100.0,
+        c.guided.inference_ms.map_or("-".into(), |q| format!("{:.2}", q.median)),
+        c.speedup.map_or("-".into(), |s| format!("{s:.2}×")),
+        c.search_speedup.map_or("-".into(), |s| format!("{s:.2}×")),
+        slow
+    );
+}

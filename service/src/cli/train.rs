@@ -1,0 +1,153 @@
+//! `tandem train`: GuidanceNet on a dataset, validated on buildings held apart.
+
+use anyhow::{Context, Result, bail};
+use std::collections::BTreeSet;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tandem_models::{EpochReport, Manifest, Sample, TrainConfig, TrainProgress, read_datasets, train};
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Dataset directories (`tandem dataset`); several are read as one (e.g. shards).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Validation datasets (other buildings). Without it, whole buildings of --data are
+    /// held apart (see --val-maps).
+    #[arg(long, num_args = 1..)]
+    val_data: Vec<PathBuf>,
+    /// Buildings of --data to validate on, as the manifest names them (default: the last
+    /// fifth of its maps, at least one when it has two or more).
+    #[arg(long, num_args = 1.., conflicts_with = "val_data")]
+    val_maps: Vec<String>,
+    /// Model directory to write (model.safetensors, model.json, metrics.csv, metrics.json).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    #[arg(long, default_value_t = 25)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Splits samples by building: validation gets every sample of the `val` maps.
+fn split_by_building(samples: Vec<Sample>, maps: &[String], val: &BTreeSet<String>) -> (Vec<Sample>, Vec<Sample>) {
+    samples.into_iter().partition(|s| maps.get(s.map_index as usize).is_none_or(|m| !val.contains(m)))
+}
+
+fn manifest_summary(dirs: &[PathBuf], manifests: &[Manifest]) -> serde_json::Value {
+    let Some(m) = manifests.first() else { return serde_json::Value::Null };
+    serde_json::json!({
+        "dirs": dirs,
+        "commands": manifests.iter().filter_map(|m| m.command.clone()).collect::<Vec<_>>(),
+        "maps": m.maps,
+        "seed": m.seed,
+        "label_planner": m.label_planner,
+        "footprint": m.footprint,
+        "samples": manifests.iter().map(|m| m.num_samples).sum::<usize>(),
+        "counts": manifests.iter().map(|m| &m.counts).collect::<Vec<_>>(),
+    })
+}
+
+pub fn run(args: TrainArgs) -> Result<ExitCode> {
+    let (manifests, samples) = read_datasets(&args.data).context("cannot read the training data")?;
+    let Some(manifest) = manifests.first() else { bail!("no dataset given") };
+    let (train_set, val_set, val_maps, val_summary) = if args.val_data.is_empty() {
+        let val: BTreeSet<String> = if args.val_maps.is_empty() {
+            let n = manifest.maps.len();
+            let k = if n >= 2 { n.div_ceil(5) } else { 0 };
+            manifest.maps[n - k..].iter().cloned().collect()
+        } else {
+            for m in &args.val_maps {
+                if !manifest.maps.contains(m) {
+                    bail!("--val-maps {m}: not a map of the dataset (its maps: {})", manifest.maps.join(", "));
+                }
+            }
+            args.val_maps.iter().cloned().collect()
+        };
+        let (t, v) = split_by_building(samples, &manifest.maps, &val);
+        (t, v, val.into_iter().collect::<Vec<_>>(), serde_json::Value::Null)
+    } else {
+        let (val_manifests, val_samples) = read_datasets(&args.val_data).context("cannot read the validation data")?;
+        let vm = val_manifests.first().map(|m| m.maps.clone()).unwrap_or_default();
+        if let Some(shared) = vm.iter().find(|m| manifest.maps.contains(m)) {
+            bail!("validation map {shared} is also a training map: validation must be on other buildings");
+        }
+        if val_manifests.first().is_some_and(|m| m.input_conventions != manifest.input_conventions) {
+            bail!("the validation data was rendered with other input conventions");
+        }
+        let summary = manifest_summary(&args.val_data, &val_manifests);
+        (samples, val_samples, vm, summary)
+    };
+    if val_set.is_empty() {
+        eprintln!("warning: no validation buildings (one map only): the best epoch is chosen by training loss");
+    }
+    let train_maps: Vec<&String> = manifest.maps.iter().filter(|m| !val_maps.contains(m)).collect();
+    eprintln!("training on {} samples from {} buildings, validating on {} samples from {:?}", train_set.len(), train_maps.len(), val_set.len(), val_maps);
+    let command: Vec<String> = std::env::args().collect();
+    let config = TrainConfig {
+        conventions: manifest.input_conventions.clone(),
+        epochs: args.epochs,
+        batch_size: args.batch,
+        learning_rate: args.lr,
+        seed: args.seed,
+        metadata: serde_json::json!({
+            "command": command.join(" "),
+            "data": manifest_summary(&args.data, &manifests),
+            "validation_data": val_summary,
+            "train_maps": train_maps,
+            "validation_maps": val_maps,
+            "train_samples": train_set.len(),
+            "validation_samples": val_set.len(),
+        }),
+        ..TrainConfig::default()
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let csv_path = args.out.join("metrics.csv");
+    let mut csv = std::fs::File::create(&csv_path).with_context(|| format!("{}: cannot create", csv_path.display()))?;
+    writeln!(csv, "epoch,train_loss,val_loss,val_error_deg,samples_per_s,epoch_s,is_best")?;
+    let total = (train_set.len() * args.epochs) as u64;
+    let bar = super::progress_bar(total, "training samples");
+    let mut history: Vec<EpochReport> = Vec::new();
+    let mut io_error = None;
+    let trained = train(&config, &train_set, &val_set, &mut |p| match p {
+        TrainProgress::Batch { epoch, samples_done, samples_total, loss } => {
+            bar.set_position(((epoch - 1) * samples_total + samples_done) as u64);
+            bar.set_message(format!("epoch {epoch}, batch loss {loss:.4}"));
+        }
+        TrainProgress::Epoch(r) => {
+            let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
+            if let Err(e) = writeln!(csv, "{},{:.6},{},{},{:.1},{:.2},{}", r.epoch, r.train_loss, opt(r.val_loss), opt(r.val_error_deg), r.samples_per_s, r.epoch_s, r.is_best) {
+                io_error.get_or_insert(e);
+            }
+            bar.suspend(|| eprintln!(
+                "epoch {}/{}: train loss {:.4}, validation loss {}, angular error {}°, {:.0} samples/s{}",
+                r.epoch,
+                r.epochs,
+                r.train_loss,
+                opt(r.val_loss),
+                r.val_error_deg.map_or("-".into(), |e| format!("{e:.1}")),
+                r.samples_per_s,
+                if r.is_best { " (best so far, kept)" } else { "" }
+            ));
+            history.push(r.clone());
+        }
+    })?;
+    bar.finish_and_clear();
+    if let Some(e) = io_error {
+        return Err(e).with_context(|| format!("{}: cannot write", csv_path.display()));
+    }
+    trained.save(&args.out).with_context(|| format!("{}: cannot save the model", args.out.display()))?;
+    super::write_json(&history, Some(&args.out.join("metrics.json")))?;
+    let best_rate = history.iter().map(|r| r.samples_per_s).fold(0.0, f64::max);
+    eprintln!(
+        "saved {} (best epoch {:?}, validation angular error {}°; up to {best_rate:.0} training samples/s)",
+        args.out.display(),
+        trained.card.best_epoch,
+        trained.card.val_error_deg.map_or("-".into(), |e| format!("{e:.1}"))
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,128 @@
+//! GuidanceNet's training data (SPEC §9): in local windows of each floor plan, free start
+//! configurations, straight deviations of 2..6 m per start, each labelled with θ at every
+//! path vertex of a valid, smooth backup plan.
+//!
+//! Work is cut into *windows*, each drawn from its own random stream (seed, map, window),
+//! and windows into fixed blocks, one per shard file. A shard run (`i/n`) computes exactly
+//! the blocks `k ≡ i (mod n)` with the same contents and file names as the full run, so
+//! the shard directories together are the full dataset.
+
+use crate::cases::{SamplingOptions, cases_in_window, draw_window};
+use crate::collision::CollisionChecker;
+use crate::deviation::Deviation;
+use crate::guidance::local_image;
+use crate::map::Map;
+use crate::planner::{Budget, lattice, rrt};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+use tandem_models::features::image_to_u8;
+use tandem_models::{InputConventions, Sample};
+
+/// Which planner labels the samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LabelPlanner {
+    /// The lattice's least-rotation plan: smooth and the same for every seed.
+    Lattice,
+    /// RRT with many shortcut attempts, bounded by iterations only (deterministic).
+    Rrt,
+}
+
+impl LabelPlanner {
+    pub fn name(self) -> &'static str {
+        match self {
+            LabelPlanner::Lattice => "lattice",
+            LabelPlanner::Rrt => "rrt-shortcut",
+        }
+    }
+}
+
+/// How a dataset is drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetOptions {
+    pub windows_per_map: usize,
+    /// Window size, start and path counts per window, and deviation lengths.
+    pub sampling: SamplingOptions,
+    pub labels: LabelPlanner,
+    pub seed: u64,
+    /// Windows per shard file.
+    pub windows_per_shard: usize,
+}
+
+/// One unit of work: window `window` of map `map`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowTask {
+    pub map: usize,
+    pub window: usize,
+}
+
+/// The shard files of a run and the windows each holds, in order. With `shard = (i, n)`
+/// only the files `k ≡ i (mod n)` are kept.
+pub fn shard_plan(maps: usize, options: &DatasetOptions, shard: (usize, usize)) -> Vec<(usize, Vec<WindowTask>)> {
+    let tasks: Vec<WindowTask> = (0..maps).flat_map(|map| (0..options.windows_per_map).map(move |window| WindowTask { map, window })).collect();
+    let (i, n) = (shard.0, shard.1.max(1));
+    tasks
+        .chunks(options.windows_per_shard.max(1))
+        .enumerate()
+        .filter(|(k, _)| k % n == i)
+        .map(|(k, chunk)| (k, chunk.to_vec()))
+        .collect()
+}
+
+/// What one window produced.
+#[derive(Debug, Clone, Default)]
+pub struct WindowSamples {
+    pub samples: Vec<Sample>,
+    /// Deviations drawn (labelled or not).
+    pub drawn: usize,
+    /// Deviations the label planner found no plan for (infeasible): left out.
+    pub unlabelled: usize,
+}
+
+/// Draws and labels the deviations of one window.
+pub fn window_samples(map: &Map, free: &[(i64, i64)], checker: &CollisionChecker, task: WindowTask, options: &DatasetOptions, conventions: &InputConventions) -> WindowSamples {
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    rng.set_stream(((task.map as u64) << 32) | task.window as u64);
+    let mut out = WindowSamples::default();
+    let Some(center) = draw_window(map, free, &mut rng, &options.sampling, options.sampling.max_tries) else { return out };
+    let mut cases = Vec::new();
+    let limit = options.sampling.starts_per_window * options.sampling.paths_per_start;
+    cases_in_window(map, checker, &mut rng, center, &options.sampling, &mut cases, limit);
+    out.drawn = cases.len();
+    for (k, case) in cases.iter().enumerate() {
+        let Some(deviation) = case.deviation() else { continue };
+        let label_seed = options.seed ^ (((task.map as u64) << 40) | ((task.window as u64) << 16) | k as u64);
+        match label(checker, &deviation, options.labels, label_seed) {
+            Some(theta) => {
+                let image = image_to_u8(&local_image(map, &deviation, conventions));
+                let sample = Sample::from_world(image, deviation.theta0, &case.human_path, &theta).with_map_index(task.map as u32);
+                out.samples.push(sample);
+            }
+            None => out.unlabelled += 1,
+        }
+    }
+    out
+}
+
+/// θ at each path vertex of a smooth valid plan, or `None` when the planner finds none.
+pub fn label(checker: &CollisionChecker, deviation: &Deviation, planner: LabelPlanner, seed: u64) -> Option<Vec<f64>> {
+    let result = match planner {
+        LabelPlanner::Lattice => lattice::plan(checker, deviation, &lattice::LatticeOptions::default()),
+        LabelPlanner::Rrt => {
+            // Iterations only, no clock: the same seed gives the same label on any machine.
+            let options = rrt::RrtOptions { shortcut_attempts: 64, ..Default::default() };
+            let budget = Budget { time: Duration::from_secs(3600), max_iterations: 5_000 };
+            rrt::plan(checker, deviation, &options, budget, seed)
+        }
+    };
+    result.plan().map(|p| p.theta_at_vertices(deviation))
+}
+
+/// The map list when none is given: generated floor plans, seeds `first_seed..first_seed+n`
+/// (apart from the built-in map's seed 1, so that the demo map stays unseen).
+pub fn generated_map_seeds(n: usize, first_seed: u64) -> Vec<u64> {
+    (0..n as u64).map(|k| first_seed + k).collect()
+}
+
