@@ -11,28 +11,11 @@ use std::hint::black_box;
 use std::time::Duration;
 use tandem::cases::{SamplingOptions, sample_cases};
 use tandem::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
-use tandem::map::Map;
 use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
 use tandem::system::SystemParams;
 
-fn bench_map() -> Map {
-    let path = std::env::var("TANDEM_BENCH_MAP").unwrap_or_else(|_| {
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/maps/willow_garage/willow-full-0.05.yaml").into()
-    });
-    match tandem::map::ros::load(std::path::Path::new(&path)) {
-        Ok(map) => {
-            eprintln!("benchmark map: {path}");
-            map
-        }
-        Err(e) => {
-            eprintln!("benchmark map: built-in floor plan ({e})");
-            tandem::map::generate::default_map()
-        }
-    }
-}
-
 fn benches(c: &mut Criterion) {
-    let map = bench_map();
+    let map = tandem_benches::bench_map("../shared/maps/willow_garage/willow-full-0.05.yaml");
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
     let cases = sample_cases(&map, &checker, 500, 7, &SamplingOptions::default()).expect("cases");
 

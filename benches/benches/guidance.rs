@@ -13,27 +13,11 @@ use std::time::Duration;
 use tandem::cases::{SamplingOptions, sample_cases};
 use tandem::collision::{CheckerOptions, CollisionChecker};
 use tandem::guidance::{NetPredictor, default_model, local_image};
-use tandem::map::Map;
 use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
 use tandem::system::SystemParams;
 
-fn bench_map() -> Map {
-    let path = std::env::var("TANDEM_BENCH_MAP")
-        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/maps/intel_lab/intel.yaml").into());
-    match tandem::map::ros::load(std::path::Path::new(&path)) {
-        Ok(map) => {
-            eprintln!("benchmark map: {path}");
-            map
-        }
-        Err(e) => {
-            eprintln!("benchmark map: built-in floor plan ({e})");
-            tandem::map::generate::default_map()
-        }
-    }
-}
-
 fn benches(c: &mut Criterion) {
-    let map = bench_map();
+    let map = tandem_benches::bench_map("../shared/maps/intel_lab/intel.yaml");
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
     let model = default_model().expect("the shipped model loads");
     let predictor = NetPredictor { model: &model, map: &map };

@@ -319,15 +319,7 @@ impl ShardWriter {
 
     /// Adds one sample, writing a shard when `shard_size` are pending.
     pub fn push(&mut self, sample: Sample) -> Result<(), DatasetError> {
-        let side = self.info.input_conventions.image_side_px;
-        sample
-            .validate(side, self.info.max_steps)
-            .map_err(|source| DatasetError::Sample {
-                path: self.dir.clone(),
-                index: self.written + self.pending.len(),
-                source,
-            })?;
-        self.pending.push(sample);
+        self.add_pending(sample)?;
         if self.pending.len() >= self.shard_size {
             self.flush()?;
         }
@@ -340,17 +332,23 @@ impl ShardWriter {
     pub fn write_shard(&mut self, index: usize, samples: Vec<Sample>) -> Result<(), DatasetError> {
         self.flush()?;
         for sample in samples {
-            let side = self.info.input_conventions.image_side_px;
-            sample
-                .validate(side, self.info.max_steps)
-                .map_err(|source| DatasetError::Sample {
-                    path: self.dir.clone(),
-                    index: self.written + self.pending.len(),
-                    source,
-                })?;
-            self.pending.push(sample);
+            self.add_pending(sample)?;
         }
         self.write_pending(index)
+    }
+
+    /// Checks a sample against the dataset's image side and step limit, then queues it.
+    fn add_pending(&mut self, sample: Sample) -> Result<(), DatasetError> {
+        let side = self.info.input_conventions.image_side_px;
+        sample
+            .validate(side, self.info.max_steps)
+            .map_err(|source| DatasetError::Sample {
+                path: self.dir.clone(),
+                index: self.written + self.pending.len(),
+                source,
+            })?;
+        self.pending.push(sample);
+        Ok(())
     }
 
     fn flush(&mut self) -> Result<(), DatasetError> {
@@ -472,20 +470,11 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, DatasetError> {
 
 /// Loads every shard of the dataset in `dir` into memory, checking every sample.
 pub fn read_dataset(dir: &Path) -> Result<(Manifest, Vec<Sample>), DatasetError> {
-    let manifest = read_manifest(dir)?;
-    let mut samples = Vec::with_capacity(manifest.num_samples);
-    for shard in &manifest.shards {
-        let path = dir.join(&shard.file);
-        let got = read_shard(&path, &manifest)?;
-        if got.len() != shard.samples {
-            return Err(DatasetError::Count {
-                path,
-                expected: shard.samples,
-                found: got.len(),
-            });
-        }
-        samples.extend(got);
-    }
+    let (manifests, samples) = read_datasets(&[dir.to_path_buf()])?;
+    // read_datasets returns one manifest per directory; the error branch cannot be taken.
+    let Some(manifest) = manifests.into_iter().next() else {
+        return Err(io(dir)(std::io::Error::other("no manifest read")));
+    };
     if samples.len() != manifest.num_samples {
         return Err(DatasetError::Count {
             path: dir.join(MANIFEST_FILE),

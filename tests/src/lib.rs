@@ -26,14 +26,6 @@ pub fn shared_maps() -> Option<Vec<PathBuf>> {
     Some(maps)
 }
 
-/// Bottom-up indices of the map's free cells.
-pub fn free_cells(map: &tandem::map::Map) -> Vec<(i64, i64)> {
-    (0..map.height() as i64)
-        .flat_map(|iy| (0..map.width() as i64).map(move |ix| (ix, iy)))
-        .filter(|&(ix, iy)| !map.blocked(ix, iy))
-        .collect()
-}
-
 /// The `tandem` binary of this build. `cargo test` of the workspace builds it (for the
 /// service's own CLI tests) before any test runs; run alone (`-p tandem-tests`), this builds
 /// it when it is missing — and uses an existing one as it is, so rebuild after editing the

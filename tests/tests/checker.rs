@@ -16,7 +16,7 @@ fn fast_never_frees_a_blocked_configuration(map: &Map, cases: u32, name: &str) {
     let system = SystemParams::default();
     let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
     let reference = ReferenceChecker::new(map, system);
-    let free = tandem_tests::free_cells(map);
+    let free = tandem::cases::free_cells(map);
     let res = map.resolution();
     let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
     let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI);

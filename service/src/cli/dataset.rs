@@ -152,7 +152,7 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
         label_planner: args.labels.name().to_string(),
         input_conventions: conventions,
         max_steps,
-        command: Some(std::env::args().collect::<Vec<_>>().join(" ")),
+        command: Some(super::command_line()),
     };
     let mut writer = ShardWriter::create(&args.out, info, usize::MAX).with_context(|| format!("{}: cannot create dataset", args.out.display()))?;
     for (k, windows) in results {

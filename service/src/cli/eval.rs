@@ -148,7 +148,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     let all = compare(&all_runs, args.budget_ms);
     let all_predictions: Vec<(Vec<f64>, Vec<f64>)> = outcomes.iter().flat_map(|o| o.predictions.iter().cloned()).collect();
     let results = serde_json::json!({
-        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "command": super::command_line(),
         "model": {
             "dir": args.model.as_ref().map_or_else(|| tandem::guidance::DEFAULT_MODEL_DIR.to_string(), |d| d.display().to_string()),
             "val_error_deg": model.card().val_error_deg,

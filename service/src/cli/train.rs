@@ -87,7 +87,6 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
     }
     let train_maps: Vec<&String> = manifest.maps.iter().filter(|m| !val_maps.contains(m)).collect();
     eprintln!("training on {} samples from {} buildings, validating on {} samples from {:?}", train_set.len(), train_maps.len(), val_set.len(), val_maps);
-    let command: Vec<String> = std::env::args().collect();
     let config = TrainConfig {
         conventions: manifest.input_conventions.clone(),
         epochs: args.epochs,
@@ -95,7 +94,7 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         learning_rate: args.lr,
         seed: args.seed,
         metadata: serde_json::json!({
-            "command": command.join(" "),
+            "command": super::command_line(),
             "data": manifest_summary(&args.data, &manifests),
             "validation_data": val_summary,
             "train_maps": train_maps,

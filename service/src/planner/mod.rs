@@ -159,8 +159,7 @@ pub fn plan_with(checker: &CollisionChecker, deviation: &Deviation, settings: &P
                 }
                 Err(why) => {
                     tracing::debug!(%why, "guided planner unavailable: plain RRT answers");
-                    let options = settings.guided.rrt;
-                    let mut result = rrt::search(checker, deviation, &options, settings.budget, settings.seed, &mut rrt::UniformSampler { length: deviation.path.length(), goal_bias: options.goal_bias }, &[], start);
+                    let mut result = rrt::plan_since(checker, deviation, &settings.guided.rrt, settings.budget, settings.seed, start);
                     result.fallback = Some(why);
                     result
                 }

@@ -60,8 +60,13 @@ impl Sampler for UniformSampler {
 
 /// Plain RRT on one deviation, deterministic for a seed.
 pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &RrtOptions, budget: Budget, seed: u64) -> PlanResult {
+    plan_since(checker, deviation, options, budget, seed, Instant::now())
+}
+
+/// [`plan`] for a request that began at `start` (time already spent counts against the budget).
+pub fn plan_since(checker: &CollisionChecker, deviation: &Deviation, options: &RrtOptions, budget: Budget, seed: u64, start: Instant) -> PlanResult {
     let mut sampler = UniformSampler { length: deviation.path.length(), goal_bias: options.goal_bias };
-    search(checker, deviation, options, budget, seed, &mut sampler, &[], Instant::now())
+    search(checker, deviation, options, budget, seed, &mut sampler, &[], start)
 }
 
 #[derive(Debug, Clone, Copy)]
