@@ -5,8 +5,9 @@
 //! input projection that was a quarter of a training step. This does the same arithmetic in
 //! two passes over each variable, in place.
 
+use crate::ops::{f32_data, f32_data_mut};
 use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, Error, InplaceOp2, Layout, Result, Tensor, Var};
+use candle_core::{CpuStorage, InplaceOp2, Layout, Result, Tensor, Var};
 
 /// Adam's hyper-parameters (PyTorch's defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,30 +43,6 @@ pub struct Adam {
     t: i32,
 }
 
-fn slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout) -> Result<&'a mut [f32]> {
-    let (a, b) = l
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg("adam: non-contiguous".into()))?;
-    match s {
-        CpuStorage::F32(v) => v
-            .get_mut(a..b)
-            .ok_or_else(|| Error::Msg("adam: bad layout".into())),
-        _ => Err(Error::Msg("adam: expects f32".into())),
-    }
-}
-
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    let (a, b) = l
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg("adam: non-contiguous".into()))?;
-    match s {
-        CpuStorage::F32(v) => v
-            .get(a..b)
-            .ok_or_else(|| Error::Msg("adam: bad layout".into())),
-        _ => Err(Error::Msg("adam: expects f32".into())),
-    }
-}
-
 /// m ← β1 m + (1 − β1) g; v ← β2 v + (1 − β2) g².
 struct Moments {
     beta1: f32,
@@ -84,8 +61,8 @@ impl InplaceOp2 for Moments {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<()> {
-        let state = slice_mut(s1, l1)?;
-        let g = slice(s2, l2)?;
+        let state = f32_data_mut(s1, l1, "adam")?;
+        let g = f32_data(s2, l2, "adam")?;
         if state.len() != 2 * g.len() {
             candle_core::bail!("adam: state/gradient size mismatch");
         }
@@ -118,8 +95,8 @@ impl InplaceOp2 for Apply {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<()> {
-        let theta = slice_mut(s1, l1)?;
-        let state = slice(s2, l2)?;
+        let theta = f32_data_mut(s1, l1, "adam")?;
+        let state = f32_data(s2, l2, "adam")?;
         if state.len() != 2 * theta.len() {
             candle_core::bail!("adam: state/variable size mismatch");
         }

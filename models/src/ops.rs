@@ -13,7 +13,11 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Error, Layout, Result, Shape, Tensor};
 
-fn f32_data<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+pub(crate) fn f32_data<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(Error::Msg(format!("{op}: expects f32")));
     };
@@ -22,6 +26,34 @@ fn f32_data<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'
         .ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
     data.get(start..end)
         .ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
+}
+
+/// [`f32_data`] for writing in place (custom in-place ops such as Adam's).
+pub(crate) fn f32_data_mut<'a>(
+    storage: &'a mut CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a mut [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        return Err(Error::Msg(format!("{op}: expects f32")));
+    };
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
+    data.get_mut(start..end)
+        .ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
+}
+
+/// [`f32_data`] that must hold exactly `len` values.
+pub(crate) fn f32_data_len<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+    len: usize,
+) -> Result<&'a [f32]> {
+    let data = f32_data(storage, layout, op)?;
+    check_len(data, len, op)?;
+    Ok(data)
 }
 
 fn check_len(data: &[f32], expected: usize, op: &str) -> Result<()> {

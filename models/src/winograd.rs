@@ -11,7 +11,8 @@
 //! `b·P + ty·(r/2) + tx`, ξ = 4i + j. The transforms are linear, and their custom ops'
 //! backward passes are the transposed transforms, so gradients are exact.
 
-use candle_core::{CpuStorage, CustomOp1, Error, Layout, Result, Shape, Tensor};
+use crate::ops::f32_data_len;
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
 /// B·x, the adjoint of Bᵀ = [[1, 0, −1, 0], [0, 1, 1, 0], [0, −1, 1, 0], [0, 1, 0, −1]].
 #[inline]
@@ -238,24 +239,6 @@ impl WinogradShape {
     }
 }
 
-fn f32_data<'s>(
-    storage: &'s CpuStorage,
-    layout: &Layout,
-    op: &str,
-    len: usize,
-) -> Result<&'s [f32]> {
-    let CpuStorage::F32(data) = storage else {
-        return Err(Error::Msg(format!("{op}: expects f32")));
-    };
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
-    match data.get(start..end) {
-        Some(d) if d.len() == len => Ok(d),
-        _ => Err(Error::Msg(format!("{op}: expected {len} elements"))),
-    }
-}
-
 /// Bᵀ applied across four rows of `n` values: `out` receives the four result rows.
 fn bt_rows(x: [&[f32]; 4], out: &mut [f32], n: usize) {
     let (o0, rest) = out.split_at_mut(n);
@@ -299,7 +282,7 @@ impl CustomOp1 for WinogradInput {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let w = self.0;
-        let d = f32_data(s, l, self.name(), w.c * w.b * w.side() * w.side())?;
+        let d = f32_data_len(s, l, self.name(), w.c * w.b * w.side() * w.side())?;
         let mut v = vec![0f32; 16 * w.c * w.b * w.tiles()];
         w.input(d, &mut v);
         Ok((CpuStorage::F32(v), Shape::from((16, w.c, w.b * w.tiles()))))
@@ -318,7 +301,7 @@ impl CustomOp1 for WinogradInputAdjoint {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let w = self.0;
-        let dv = f32_data(s, l, self.name(), 16 * w.c * w.b * w.tiles())?;
+        let dv = f32_data_len(s, l, self.name(), 16 * w.c * w.b * w.tiles())?;
         let mut dd = vec![0f32; w.c * w.b * w.side() * w.side()];
         w.input_adjoint(dv, &mut dd);
         Ok((
@@ -334,7 +317,7 @@ impl CustomOp1 for WinogradOutput {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (w, o) = (self.0, self.1);
-        let m = f32_data(s, l, self.name(), 16 * o * w.b * w.tiles())?;
+        let m = f32_data_len(s, l, self.name(), 16 * o * w.b * w.tiles())?;
         let mut y = vec![0f32; o * w.b * w.r * w.r];
         w.output(o, m, &mut y);
         Ok((CpuStorage::F32(y), Shape::from((o, w.b * w.r * w.r))))
@@ -353,7 +336,7 @@ impl CustomOp1 for WinogradOutputAdjoint {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (w, o) = (self.0, self.1);
-        let dy = f32_data(s, l, self.name(), o * w.b * w.r * w.r)?;
+        let dy = f32_data_len(s, l, self.name(), o * w.b * w.r * w.r)?;
         let mut dm = vec![0f32; 16 * o * w.b * w.tiles()];
         w.output_adjoint(o, dy, &mut dm);
         Ok((CpuStorage::F32(dm), Shape::from((16, o, w.b * w.tiles()))))
@@ -475,8 +458,8 @@ impl candle_core::CustomOp2 for Conv2Pool {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let w = self.shape;
-        let x = f32_data(s1, l1, self.name(), w.c * w.b * w.side() * w.side())?;
-        let u = f32_data(s2, l2, self.name(), 16 * self.o * w.c)?;
+        let x = f32_data_len(s1, l1, self.name(), w.c * w.b * w.side() * w.side())?;
+        let u = f32_data_len(s2, l2, self.name(), 16 * self.o * w.c)?;
         let (out, cache) = self.compute(x, u)?;
         let ps = w.r / self.pool;
         if let Ok(mut slot) = self.cache.lock() {
