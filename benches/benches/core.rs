@@ -9,14 +9,16 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Duration;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
-use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
-use tandem::system::SystemParams;
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
+use tandem_core::planner::{Lattice, LatticeOptions, Rrt, RrtOptions, Search};
+use tandem_core::system::Configuration;
+use tandem_core::system::SystemParams;
 
 fn benches(c: &mut Criterion) {
     let map = tandem_benches::bench_map("../shared/maps/willow_garage/willow-full-0.05.yaml");
-    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
+    let checker =
+        CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
     let cases = sample_cases(&map, &checker, 500, 7, &SamplingOptions::default()).expect("cases");
 
     // Free-configuration checks at the sampled start states, and at the same positions
@@ -25,7 +27,7 @@ fn benches(c: &mut Criterion) {
         .iter()
         .flat_map(|case| {
             let p = nalgebra::Point2::new(case.human_path[0][0], case.human_path[0][1]);
-            [tandem::system::Configuration::new(p, case.theta0), tandem::system::Configuration::new(p, case.theta0 + 1.57)]
+            [Configuration::new(p, case.theta0), Configuration::new(p, case.theta0 + 1.57)]
         })
         .collect();
     let mut i = 0;
@@ -43,30 +45,33 @@ fn benches(c: &mut Criterion) {
         b.iter(|| {
             j = (j + 1) % deviations.len();
             let d = &deviations[j];
-            let mut motion = MotionChecker::new(&checker, &d.path);
-            let from = State::new(0.0, d.theta0);
-            let c0 = checker.free_clearance(&d.start()).unwrap_or(checker.safety_margin());
-            black_box(motion.motion_free(from, c0, State::new(1.0, d.theta0 + 0.3)))
+            let mut motion = MotionChecker::new(&checker, d.path());
+            let from = State::new(0.0, d.theta0());
+            let c0 = checker
+                .free_clearance(&Configuration::new(d.path().start(), d.theta0()))
+                .unwrap_or(checker.safety_margin());
+            black_box(motion.motion_free(from, c0, State::new(1.0, d.theta0() + 0.3)))
         })
     });
 
     // Plain RRT, per deviation length, on cases the lattice finds feasible.
     let mut group = c.benchmark_group("plain_rrt");
-    let lattice = PlanningSettings { kind: PlannerKind::Lattice, ..Default::default() };
+    let lattice = Lattice::new(&checker, LatticeOptions::default());
+    let mut rrt = Rrt::new(&checker, RrtOptions::default());
     for length in [2.0, 3.0, 4.0, 5.0, 6.0] {
         let feasible: Vec<_> = cases
             .iter()
             .filter(|c| c.length == length)
             .filter_map(|c| c.deviation())
-            .filter(|d| planner::plan(&checker, d, &lattice).plan().is_some())
+            .filter(|d| lattice.solve(d).plan().is_some())
             .take(30)
             .collect();
         let mut k = 0u64;
         group.bench_with_input(BenchmarkId::from_parameter(format!("l={length}")), &feasible, |b, feasible| {
             b.iter(|| {
                 k += 1;
-                let settings = PlanningSettings { seed: k, budget: Budget { time: Duration::from_millis(100), ..Default::default() }, ..Default::default() };
-                black_box(planner::plan(&checker, &feasible[k as usize % feasible.len()], &settings))
+                let search = Search::within(Duration::from_millis(100)).with_seed(k);
+                black_box(rrt.solve(&feasible[k as usize % feasible.len()], &search))
             })
         });
     }

@@ -10,24 +10,26 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Duration;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker};
 use tandem::guidance::{NetPredictor, default_model, local_image};
-use tandem::planner::{self, Budget, PlannerKind, PlanningSettings};
-use tandem::system::SystemParams;
+use tandem_core::Planner;
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::planner::{Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, RrtOptions, Search};
+use tandem_core::system::SystemParams;
 
 fn benches(c: &mut Criterion) {
     let map = tandem_benches::bench_map("../shared/maps/intel_lab/intel.yaml");
-    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
+    let checker =
+        CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
     let model = default_model().expect("the shipped model loads");
     let predictor = NetPredictor { model: &model, map: &map };
-    let lattice = PlanningSettings { kind: PlannerKind::Lattice, ..Default::default() };
+    let lattice = Lattice::new(&checker, LatticeOptions::default());
     let options = SamplingOptions { lengths: vec![6], ..SamplingOptions::default() };
     let deviations: Vec<_> = sample_cases(&map, &checker, 60, 3, &options)
         .expect("cases")
         .iter()
         .filter_map(|c| c.deviation())
-        .filter(|d| planner::plan(&checker, d, &lattice).plan().is_some())
+        .filter(|d| lattice.solve(d).plan().is_some())
         .collect();
     assert!(!deviations.is_empty(), "no feasible 6 m deviation");
     let mut i = 0;
@@ -45,13 +47,19 @@ fn benches(c: &mut Criterion) {
     });
     let mut group = c.benchmark_group("plan_l6");
     group.measurement_time(Duration::from_secs(10));
-    for kind in [PlannerKind::Rrt, PlannerKind::Guided] {
+    let mut rrt = Rrt::new(&checker, RrtOptions::default());
+    let mut guided = Guided::new(&checker, Some(&predictor), GuidedOptions::default());
+    for planner in [Planner::Rrt, Planner::Guided] {
         let mut k = 0u64;
-        group.bench_function(kind.name(), |b| {
+        group.bench_function(planner.name(), |b| {
             b.iter(|| {
                 k += 1;
-                let settings = PlanningSettings { kind, seed: k, budget: Budget { time: Duration::from_millis(100), ..Budget::default() }, ..Default::default() };
-                black_box(planner::plan_with(&checker, &deviations[k as usize % deviations.len()], &settings, Some(&predictor)))
+                let search = Search::within(Duration::from_millis(100)).with_seed(k);
+                let deviation = &deviations[k as usize % deviations.len()];
+                black_box(match planner {
+                    Planner::Guided => guided.solve(deviation, &search),
+                    _ => rrt.solve(deviation, &search),
+                })
             })
         });
     }

@@ -8,11 +8,11 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker};
 use tandem::daemon::{DaemonOptions, serve};
-use tandem::system::SystemParams;
-use tandem_client::{BackupPlan, Client, DeviationEvent, MonoTime, PlanStatus, Planner, PlannerPreference, ServerEndpoint};
+use tandem_client::{BackupPlan, Client, DeviationEvent, MonoTime, PlanStatus, Planner, ServerEndpoint};
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::system::SystemParams;
 
 fn open_client(name: &str) -> Client {
     let give_up = Instant::now() + Duration::from_secs(10);
@@ -28,7 +28,8 @@ fn open_client(name: &str) -> Client {
 fn ipc_round_trip(c: &mut Criterion) {
     let name = format!("bench-ipc-{}", std::process::id());
     let stop = AtomicBool::new(false);
-    let endpoint = ServerEndpoint::builder().service(name.clone()).handle_termination_signals(false).open().expect("server");
+    let endpoint =
+        ServerEndpoint::builder().service(name.clone()).handle_termination_signals(false).open().expect("server");
     let heartbeat = endpoint.heartbeat_publisher().expect("heartbeat");
     let mut plan = BackupPlan::without_path(PlanStatus::Ok, None);
     plan.planner = Some(Planner::Rrt);
@@ -51,7 +52,9 @@ fn ipc_round_trip(c: &mut Criterion) {
         let mut client = open_client(&name);
         c.bench_function("ipc_round_trip", |b| {
             b.iter(|| {
-                let event = DeviationEvent::new(0.0, vec![[0.0, 0.0], [2.0, 0.0]], MonoTime::after(Duration::from_secs(1))).expect("event");
+                let event =
+                    DeviationEvent::new(0.0, vec![[0.0, 0.0], [2.0, 0.0]], MonoTime::after(Duration::from_secs(1)))
+                        .expect("event");
                 client.plan(&event).expect("answer")
             })
         });
@@ -61,15 +64,15 @@ fn ipc_round_trip(c: &mut Criterion) {
 }
 
 fn end_to_end(c: &mut Criterion) {
-    let map = tandem::map::generate::default_map();
+    let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("checker");
     // Feasible deviations only: an infeasible one spends its whole budget by design, which
     // would measure the budget, not the request.
-    let lattice = tandem::planner::PlanningSettings { kind: tandem::planner::PlannerKind::Lattice, ..Default::default() };
+    let lattice = tandem_core::planner::Lattice::new(&checker, Default::default());
     let cases: Vec<_> = sample_cases(&map, &checker, 200, 3, &SamplingOptions::default())
         .expect("cases")
         .into_iter()
-        .filter(|c| c.deviation().is_some_and(|d| tandem::planner::plan(&checker, &d, &lattice).plan().is_some()))
+        .filter(|c| c.deviation().is_some_and(|d| lattice.solve(&d).plan().is_some()))
         .collect();
     let name = format!("bench-e2e-{}", std::process::id());
     let stop = AtomicBool::new(false);
@@ -79,16 +82,20 @@ fn end_to_end(c: &mut Criterion) {
         let mut client = open_client(&name);
         let mut group = c.benchmark_group("end_to_end_request");
         #[allow(clippy::single_element_loop)] // the guided planner joins once the daemon loads a model
-        for (label, preference) in [("rrt", PlannerPreference::Rrt)] {
+        for (label, planner) in [("rrt", Planner::Rrt)] {
             let mut k = 0usize;
             group.bench_function(label, |b| {
                 b.iter(|| {
                     k += 1;
                     let case = &cases[k % cases.len()];
-                    let event = DeviationEvent::new(case.theta0, case.human_path.clone(), MonoTime::after(Duration::from_millis(100)))
-                        .expect("event")
-                        .with_planner(preference)
-                        .with_seed(k as u64);
+                    let event = DeviationEvent::new(
+                        case.theta0,
+                        case.human_path.clone(),
+                        MonoTime::after(Duration::from_millis(100)),
+                    )
+                    .expect("event")
+                    .with_planner(planner)
+                    .with_seed(k as u64);
                     client.plan(&event).expect("answer")
                 })
             });

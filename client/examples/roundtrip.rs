@@ -3,11 +3,14 @@
 //! spins) and the deadline monitor's firing jitter (fired time − deadline).
 //!
 //! ```text
-//! CARGO_TARGET_DIR=/work/target-client cargo run --release -p tandem-client --example roundtrip -- [requests] [jitter_samples] [load_threads]
+//! CARGO_TARGET_DIR=/work/target-client cargo run --release -p tandem-client --example roundtrip -- [requests] [jitter_samples] [load_threads] [clients]
 //! ```
 //!
 //! `load_threads` (default 0) starts that many busy-looping threads first, to measure with
 //! every core busy (the load generator is the only thing here that spins).
+//!
+//! `clients` (default 1) runs that many clients at once, each in its own thread and each
+//! doing `requests` round trips against the one server; the percentiles are over all of them.
 
 use std::error::Error;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -45,6 +48,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let requests: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(10_000);
     let jitter_samples: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(2_000);
     let load_threads: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(0);
+    let clients: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(1).max(1);
     let name = format!("bench/roundtrip-{}", std::process::id());
     let stop_load = Arc::new(AtomicBool::new(false));
     let load: Vec<_> = (0..load_threads)
@@ -58,7 +62,7 @@ fn main() -> Result<(), Box<dyn Error>> {
             })
         })
         .collect();
-    println!("load threads: {load_threads}");
+    println!("load threads: {load_threads}, clients: {clients}");
 
     // --- server thread ---------------------------------------------------------------------
     let stop = Arc::new(AtomicBool::new(false));
@@ -68,7 +72,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let server = std::thread::spawn(move || -> Result<(), String> {
         let endpoint = ServerEndpoint::builder()
             .service(&server_name)
-            .max_clients(2)
+            .max_clients(clients + 1)
             .handle_termination_signals(false)
             .open()
             .map_err(|e| e.to_string())?;
@@ -99,31 +103,24 @@ fn main() -> Result<(), Box<dyn Error>> {
     ready_rx.recv()?;
 
     // --- round trips -----------------------------------------------------------------------
-    let mut client = Client::builder().service(&name).open()?;
-    let path = vec![[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]];
-    let warmup = requests / 10;
-    let mut round_trip_us = Vec::with_capacity(requests);
-    let mut to_server_us = Vec::with_capacity(requests);
-    let mut to_client_us = Vec::with_capacity(requests);
-    for i in 0..warmup + requests {
-        let event = DeviationEvent::new(1.5, path.clone(), MonoTime::after(Duration::from_millis(100)))?;
-        let t0 = MonoTime::now();
-        let plan = client.plan(&event)?;
-        let t1 = MonoTime::now();
-        if i >= warmup {
-            round_trip_us.push(t1.saturating_duration_since(t0).as_secs_f64() * 1e6);
-            let received = MonoTime::from_nanos(plan.stats.received_at_ns);
-            let sent = MonoTime::from_nanos(plan.stats.sent_at_ns);
-            to_server_us.push(received.saturating_duration_since(t0).as_secs_f64() * 1e6);
-            to_client_us.push(t1.saturating_duration_since(sent).as_secs_f64() * 1e6);
-        }
+    let threads: Vec<_> = (0..clients)
+        .map(|_| {
+            let name = name.clone();
+            std::thread::spawn(move || round_trips(&name, requests).map_err(|e| e.to_string()))
+        })
+        .collect();
+    let (mut round_trip_us, mut to_server_us, mut to_client_us) = (Vec::new(), Vec::new(), Vec::new());
+    for thread in threads {
+        let (rt, ts, tc) = thread.join().map_err(|_| "client thread panicked")??;
+        round_trip_us.extend(rt);
+        to_server_us.extend(ts);
+        to_client_us.extend(tc);
     }
     println!("IPC round trip, Client::plan -> ServerEndpoint -> response (event wake-ups on both sides):");
     summary("  round trip        ", round_trip_us);
     summary("  client -> server  ", to_server_us);
     summary("  server -> client  ", to_client_us);
     stop.store(true, Ordering::Release);
-    drop(client);
     server.join().map_err(|_| "server thread panicked")??;
 
     // --- monitor jitter --------------------------------------------------------------------
@@ -153,4 +150,30 @@ fn main() -> Result<(), Box<dyn Error>> {
         let _ = t.join();
     }
     Ok(())
+}
+
+type Samples = (Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// One client's round trips: (round trip, client -> server, server -> client) in µs.
+fn round_trips(name: &str, requests: usize) -> Result<Samples, Box<dyn Error>> {
+    let mut client = Client::builder().service(name).open()?;
+    let path = vec![[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]];
+    let warmup = requests / 10;
+    let mut round_trip_us = Vec::with_capacity(requests);
+    let mut to_server_us = Vec::with_capacity(requests);
+    let mut to_client_us = Vec::with_capacity(requests);
+    for i in 0..warmup + requests {
+        let event = DeviationEvent::new(1.5, path.clone(), MonoTime::after(Duration::from_millis(100)))?;
+        let t0 = MonoTime::now();
+        let plan = client.plan(&event)?;
+        let t1 = MonoTime::now();
+        if i >= warmup {
+            round_trip_us.push(t1.saturating_duration_since(t0).as_secs_f64() * 1e6);
+            let received = MonoTime::from_nanos(plan.stats.received_at_ns);
+            let sent = MonoTime::from_nanos(plan.stats.sent_at_ns);
+            to_server_us.push(received.saturating_duration_since(t0).as_secs_f64() * 1e6);
+            to_client_us.push(t1.saturating_duration_since(sent).as_secs_f64() * 1e6);
+        }
+    }
+    Ok((round_trip_us, to_server_us, to_client_us))
 }

@@ -11,35 +11,15 @@ use iceoryx2::service::builder::request_response::RequestResponseOpenError;
 use tracing::{debug, warn};
 
 use crate::clock::MonoTime;
+use crate::liveness::{Liveness, PlannerGone};
 use crate::transport::{
-    DEFAULT_HEARTBEAT_TIMEOUT, Ipc, MAX_IN_FLIGHT_PER_CLIENT, ServiceNames, TransportError, create_node,
-    event, event_service, listener, notifier, notify, wait_events,
+    DEFAULT_HEARTBEAT_TIMEOUT, Ipc, MAX_IN_FLIGHT_PER_CLIENT, ServiceNames, TransportError, create_node, event,
+    event_service, listener, notifier, notify, wait_events,
 };
-use crate::wire::{BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, PlanStatus, RequestId, WireError};
-
-/// Why the planner is considered gone.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GoneReason {
-    /// No heartbeat for this long (the daemon hangs, was killed, or never beat).
-    HeartbeatLost {
-        /// Time since the last heartbeat (or since the client opened).
-        silent_for: Duration,
-    },
-    /// The daemon said goodbye (graceful shutdown).
-    ShutDown,
-    /// iceoryx2 reports the server's end of the request closed without an answer.
-    Disconnected,
-}
-
-impl core::fmt::Display for GoneReason {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self {
-            Self::HeartbeatLost { silent_for } => write!(f, "no heartbeat for {silent_for:?}"),
-            Self::ShutDown => f.write_str("it shut down"),
-            Self::Disconnected => f.write_str("it dropped the request without an answer"),
-        }
-    }
-}
+use crate::wire::{
+    BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, PlanStatus, RequestHeader, RequestId,
+    WireError,
+};
 
 /// What can go wrong for a request.
 #[derive(Debug, thiserror::Error)]
@@ -56,7 +36,7 @@ pub enum ClientError {
         /// The planner name.
         service: String,
         /// How it was noticed.
-        reason: GoneReason,
+        reason: PlannerGone,
     },
     /// No answer by the deadline.
     #[error("no answer to request {id} by its deadline")]
@@ -150,6 +130,7 @@ impl ClientBuilder {
         let plan = match node
             .service_builder(&names.plan)
             .request_response::<DeviationRequest, PlanResponse>()
+            .request_user_header::<RequestHeader>()
             .open()
         {
             Ok(plan) => plan,
@@ -169,25 +150,28 @@ impl ClientBuilder {
         let server_wake = event_service(&node, &names.server_wake)?;
         let client_wake = event_service(&node, &names.client_wake)?;
         let heartbeat = event_service(&node, &names.heartbeat)?;
+        // This client's own wake-up listener: its id travels in every request's header, and
+        // the server wakes it alone for this client's answers.
+        let response_listener = listener(&client_wake, &names.client_wake)?;
         Ok(Client {
             client,
             request_notifier: notifier(&server_wake, &names.server_wake)?,
-            response_listener: listener(&client_wake, &names.client_wake)?,
+            header: RequestHeader { wake_listener: response_listener.id().value() },
+            response_listener,
             heartbeat_listener: listener(&heartbeat, &names.heartbeat)?,
             in_flight: Vec::with_capacity(MAX_IN_FLIGHT_PER_CLIENT),
             next_id: 1,
-            opened_at: MonoTime::now(),
-            last_heartbeat: None,
-            shut_down: false,
+            // Opening the service showed that the planner is there: silence from now on is a
+            // lost heartbeat.
+            liveness: Liveness::new(self.heartbeat_timeout, true),
             request_timeout: self.request_timeout,
-            heartbeat_timeout: self.heartbeat_timeout,
             names,
             _node: node,
         })
     }
 }
 
-type PlanPending = PendingResponse<Ipc, DeviationRequest, (), PlanResponse, ()>;
+type PlanPending = PendingResponse<Ipc, DeviationRequest, RequestHeader, PlanResponse, ()>;
 
 #[derive(Debug)]
 struct InFlight {
@@ -211,16 +195,14 @@ struct InFlight {
 pub struct Client {
     // Ports first: fields drop in order, and ports go before the node.
     in_flight: Vec<InFlight>,
-    client: IoxClient<Ipc, DeviationRequest, (), PlanResponse, ()>,
+    client: IoxClient<Ipc, DeviationRequest, RequestHeader, PlanResponse, ()>,
     request_notifier: Notifier<Ipc>,
     response_listener: Listener<Ipc>,
     heartbeat_listener: Listener<Ipc>,
+    header: RequestHeader,
     next_id: u64,
-    opened_at: MonoTime,
-    last_heartbeat: Option<MonoTime>,
-    shut_down: bool,
+    liveness: Liveness,
     request_timeout: Option<Duration>,
-    heartbeat_timeout: Option<Duration>,
     names: ServiceNames,
     _node: Node<Ipc>,
 }
@@ -275,7 +257,7 @@ impl Client {
     /// [`ClientError::TooManyInFlight`], [`ClientError::Transport`].
     pub fn submit(&mut self, event: &DeviationEvent) -> Result<RequestId, ClientError> {
         self.read_heartbeats()?;
-        if let Some(reason) = self.gone_reason() {
+        if let Some(reason) = self.liveness.verdict() {
             return Err(self.gone(reason));
         }
         if self.in_flight.len() >= MAX_IN_FLIGHT_PER_CLIENT {
@@ -293,7 +275,11 @@ impl Client {
     /// # Errors
     /// As [`Client::submit`].
     #[doc(hidden)]
-    pub fn submit_unchecked(&mut self, mut request: DeviationRequest, deadline: MonoTime) -> Result<RequestId, ClientError> {
+    pub fn submit_unchecked(
+        &mut self,
+        mut request: DeviationRequest,
+        deadline: MonoTime,
+    ) -> Result<RequestId, ClientError> {
         self.read_heartbeats()?;
         if self.in_flight.len() >= MAX_IN_FLIGHT_PER_CLIENT {
             return Err(ClientError::TooManyInFlight { max: MAX_IN_FLIGHT_PER_CLIENT });
@@ -311,7 +297,8 @@ impl Client {
             None => deadline,
         };
 
-        let loan = self.client.loan_uninit().map_err(|e| self.send_error(e.into()))?;
+        let mut loan = self.client.loan_uninit().map_err(|e| self.send_error(e.into()))?;
+        *loan.user_header_mut() = self.header;
         let pending = loan.write_payload(request).send().map_err(|e| self.send_error(e))?;
         if pending.number_of_server_connections() == 0 {
             return Err(ClientError::NoService { service: self.names.name().to_owned() });
@@ -372,7 +359,7 @@ impl Client {
     /// are ignored).
     pub fn planner_alive(&mut self) -> bool {
         let _ = self.read_heartbeats();
-        self.gone_reason().is_none()
+        self.liveness.verdict().is_none()
     }
 
     fn index_of(&self, id: RequestId) -> Option<usize> {
@@ -418,16 +405,19 @@ impl Client {
                         Ok(Some(response)) => BackupPlan::try_from(response.payload())
                             .map_err(|source| ClientError::BadResponse { id, source }),
                         _ => {
-                            let reason = if self.shut_down { GoneReason::ShutDown } else { GoneReason::Disconnected };
+                            let reason = match self.liveness.verdict() {
+                                Some(PlannerGone::ShutDown) => PlannerGone::ShutDown,
+                                _ => PlannerGone::Disconnected,
+                            };
                             Err(self.gone(reason))
                         }
                     }
                 } else if entry_deadline.has_passed() {
-                    match self.gone_reason() {
+                    match self.liveness.verdict() {
                         Some(reason) => Err(self.gone(reason)),
                         None => Err(ClientError::TimedOut { id }),
                     }
-                } else if let Some(reason @ GoneReason::ShutDown) = self.gone_reason() {
+                } else if let Some(reason @ PlannerGone::ShutDown) = self.liveness.verdict() {
                     Err(self.gone(reason))
                 } else {
                     return Ok(None);
@@ -440,27 +430,11 @@ impl Client {
 
     fn read_heartbeats(&mut self) -> Result<(), TransportError> {
         let seen = wait_events(&self.heartbeat_listener, Duration::ZERO, &self.names.heartbeat)?;
-        if seen.contains(event::SIGNAL) {
-            self.last_heartbeat = Some(MonoTime::now());
-            self.shut_down = false;
-        }
-        if seen.contains(event::SHUTDOWN) {
-            self.shut_down = true;
-        }
+        self.liveness.observe(seen);
         Ok(())
     }
 
-    fn gone_reason(&self) -> Option<GoneReason> {
-        if self.shut_down {
-            return Some(GoneReason::ShutDown);
-        }
-        let timeout = self.heartbeat_timeout?;
-        let since = self.last_heartbeat.unwrap_or(self.opened_at);
-        let silent_for = MonoTime::now().saturating_duration_since(since);
-        (silent_for > timeout).then_some(GoneReason::HeartbeatLost { silent_for })
-    }
-
-    fn gone(&self, reason: GoneReason) -> ClientError {
+    fn gone(&self, reason: PlannerGone) -> ClientError {
         ClientError::ServiceGone { service: self.names.name().to_owned(), reason }
     }
 

@@ -7,8 +7,6 @@
 //! without any synchronisation — but only between processes on **one** machine.
 
 use core::time::Duration;
-use std::sync::OnceLock;
-use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
@@ -70,54 +68,11 @@ impl MonoTime {
     pub fn has_passed(self) -> bool {
         Self::now() >= self
     }
-
-    /// The same moment as an [`Instant`] (both read `CLOCK_MONOTONIC` on Linux; the conversion
-    /// goes through one anchor pair taken once per process, so it is exact up to the few
-    /// nanoseconds between the two reads of that pair).
-    #[must_use]
-    pub fn to_instant(self) -> Instant {
-        let (anchor_instant, anchor_mono) = anchor();
-        if self.0 >= anchor_mono.0 {
-            let ahead = Duration::from_nanos(self.0 - anchor_mono.0);
-            anchor_instant.checked_add(ahead).unwrap_or(anchor_instant)
-        } else {
-            let behind = Duration::from_nanos(anchor_mono.0 - self.0);
-            anchor_instant.checked_sub(behind).unwrap_or(anchor_instant)
-        }
-    }
-
-    /// The same moment as a [`MonoTime`]; see [`MonoTime::to_instant`].
-    #[must_use]
-    pub fn from_instant(instant: Instant) -> Self {
-        let (anchor_instant, anchor_mono) = anchor();
-        if instant >= anchor_instant {
-            anchor_mono.saturating_add(instant.duration_since(anchor_instant))
-        } else {
-            Self(anchor_mono.0.saturating_sub(duration_nanos(anchor_instant.duration_since(instant))))
-        }
-    }
-}
-
-impl From<Instant> for MonoTime {
-    fn from(instant: Instant) -> Self {
-        Self::from_instant(instant)
-    }
-}
-
-impl From<MonoTime> for Instant {
-    fn from(t: MonoTime) -> Self {
-        t.to_instant()
-    }
 }
 
 /// A duration in whole nanoseconds, saturating at `u64::MAX`.
 pub(crate) fn duration_nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
-}
-
-fn anchor() -> (Instant, MonoTime) {
-    static ANCHOR: OnceLock<(Instant, MonoTime)> = OnceLock::new();
-    *ANCHOR.get_or_init(|| (Instant::now(), MonoTime::now()))
 }
 
 #[cfg(test)]
@@ -130,21 +85,6 @@ mod tests {
         let b = MonoTime::now();
         assert!(b >= a);
         assert!(a.as_nanos() > 0);
-    }
-
-    #[test]
-    fn instant_conversion_round_trips_within_a_microsecond() {
-        let now = Instant::now();
-        let later = now + Duration::from_millis(3);
-        for instant in [now, later] {
-            let back = MonoTime::from_instant(instant).to_instant();
-            let diff = if back > instant { back - instant } else { instant - back };
-            assert!(diff < Duration::from_micros(1), "{diff:?}");
-        }
-        // Both clocks are CLOCK_MONOTONIC: a fresh read agrees with a converted Instant.
-        let direct = MonoTime::now();
-        let via_instant = MonoTime::from_instant(Instant::now());
-        assert!(via_instant.saturating_duration_since(direct) < Duration::from_secs(1));
     }
 
     #[test]

@@ -8,6 +8,8 @@
 //!   [`Client::submit`]/[`Client::poll`].
 //! - [`monitor`]: [`DeadlineMonitor`], the fail-safe that stops the robot when no valid plan
 //!   arrives in time or the planner dies.
+//! - [`liveness`]: [`PlannerGone`], why the planner counts as gone, for clients and monitors
+//!   alike.
 //! - [`clock`]: [`MonoTime`], absolute `CLOCK_MONOTONIC` time shared by all processes on a
 //!   machine.
 
@@ -15,19 +17,21 @@
 
 pub mod client;
 pub mod clock;
+pub mod liveness;
 pub mod monitor;
 pub mod wire;
 
 pub use clock::MonoTime;
 pub use wire::{
-    BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, PlanStats, PlanStatus,
-    Planner, PlannerPreference, RequestId, WireError,
+    BackupPlan, Deviation, DeviationEvent, DeviationRequest, ErrorReason, MAX_PATH_POINTS, PlanResponse, PlanStats,
+    PlanStatus, Planner, RequestHeader, RequestId, WireError,
 };
 pub mod transport;
 
+pub use client::{Client, ClientBuilder, ClientError};
+pub use liveness::PlannerGone;
+pub use monitor::{DeadlineMonitor, MonitorBuilder, MonitorError, PlanVerdict, StopReason};
 pub use transport::{
     HeartbeatPublisher, IncomingRequest, ServerEndpoint, ServerEndpointBuilder, ServerError, ServiceNames,
     TransportError,
 };
-pub use client::{Client, ClientBuilder, ClientError, GoneReason};
-pub use monitor::{DeadlineMonitor, MonitorBuilder, MonitorError, PlanVerdict, PlannerDown, StopReason};

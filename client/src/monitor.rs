@@ -8,8 +8,11 @@
 //! planner answered too late, crashed, hangs, or never existed.
 //!
 //! Optionally ([`MonitorBuilder::watch_planner`]) a second thread listens to the planner's
-//! heartbeat and reports a dead planner ([`PlannerDown`]) as soon as it is silent for the
+//! heartbeat and reports a dead planner ([`PlannerGone`]) as soon as it is silent for the
 //! heartbeat timeout — before any deviation happens, so the robot can refuse to rely on it.
+//! That thread sleeps in an iceoryx2 `WaitSet` with the heartbeat listener attached as a
+//! deadline (`WaitSet::attach_deadline`, as in iceoryx2's `health_monitoring` example): every
+//! beat restarts the deadline, and a missed one wakes the thread to report the planner.
 //!
 //! The callbacks run on the monitor's threads: keep them short (set a flag, send a command)
 //! and do not call back into the monitor from them. A panicking callback is caught and logged;
@@ -22,13 +25,16 @@ use std::sync::mpsc;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use tracing::{error, info, warn};
+use iceoryx2::prelude::{CallbackProgression, Node, SignalHandlingMode, WaitSetBuilder};
+use tracing::{debug, error, info, warn};
 
 use crate::clock::MonoTime;
+use crate::liveness::{Liveness, PlannerGone};
 use crate::transport::{
     DEFAULT_HEARTBEAT_TIMEOUT, Ipc, ServiceNames, TransportError, cleanup_dead_nodes, create_node, event,
-    event_service, listener, notifier, notify, wait_events,
+    event_service, listener, notifier, notify_listener, wait_events,
 };
 use crate::wire::{BackupPlan, DeviationEvent, PlanStatus, RequestId};
 
@@ -79,23 +85,6 @@ impl StopReason {
     }
 }
 
-/// Why the planner is considered dead.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PlannerDown {
-    /// No heartbeat since the monitor started.
-    NeverSeen {
-        /// How long the monitor waited.
-        waited: Duration,
-    },
-    /// Heartbeats stopped (crash, hang, `kill -9`).
-    HeartbeatLost {
-        /// Time since the last one.
-        silent_for: Duration,
-    },
-    /// The planner shut down gracefully.
-    ShutDown,
-}
-
 /// What [`DeadlineMonitor::plan_arrived`] made of an answer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PlanVerdict {
@@ -127,7 +116,7 @@ pub enum MonitorError {
 }
 
 type StopFn = Box<dyn Fn(StopReason) + Send + 'static>;
-type DeadFn = Box<dyn Fn(PlannerDown) + Send + 'static>;
+type DeadFn = Box<dyn Fn(PlannerGone) + Send + 'static>;
 type AliveFn = Box<dyn Fn() + Send + 'static>;
 type SetupFn = Box<dyn FnOnce() + Send + 'static>;
 
@@ -163,7 +152,7 @@ impl MonitorBuilder {
 
     /// Called once each time the planner goes from alive (or unknown) to dead.
     #[must_use]
-    pub fn on_planner_dead(mut self, f: impl Fn(PlannerDown) + Send + 'static) -> Self {
+    pub fn on_planner_dead(mut self, f: impl Fn(PlannerGone) + Send + 'static) -> Self {
         self.on_dead = Some(Box::new(f));
         self
     }
@@ -454,7 +443,9 @@ impl Drop for DeadlineMonitor {
 #[derive(Debug)]
 struct HeartbeatWatcher {
     stop: Arc<AtomicBool>,
+    /// Wakes the watcher's own listener, and no other, to stop it.
     stop_notifier: Notifier<Ipc>,
+    watcher_listener: u128,
     names: ServiceNames,
     thread: JoinHandle<()>,
 }
@@ -483,7 +474,7 @@ impl HeartbeatWatcher {
                 })();
                 let (node, listener) = match setup {
                     Ok((node, listener, stop_notifier)) => {
-                        if ready_tx.send(Ok(stop_notifier)).is_err() {
+                        if ready_tx.send(Ok((stop_notifier, listener.id().value()))).is_err() {
                             return;
                         }
                         (node, listener)
@@ -498,7 +489,9 @@ impl HeartbeatWatcher {
             })
             .map_err(MonitorError::Spawn)?;
         match ready_rx.recv() {
-            Ok(Ok(stop_notifier)) => Ok(Self { stop, stop_notifier, names, thread }),
+            Ok(Ok((stop_notifier, watcher_listener))) => {
+                Ok(Self { stop, stop_notifier, watcher_listener, names, thread })
+            }
             Ok(Err(e)) => {
                 let _ = thread.join();
                 Err(e.into())
@@ -512,8 +505,12 @@ impl HeartbeatWatcher {
 
     fn stop(self) {
         self.stop.store(true, Ordering::Release);
-        if let Err(e) = notify(&self.stop_notifier, event::MONITOR_STOP, &self.names.heartbeat) {
-            warn!(error = %e, "cannot wake the heartbeat watcher; it stops at its next timeout");
+        match notify_listener(&self.stop_notifier, self.watcher_listener, event::MONITOR_STOP, &self.names.heartbeat) {
+            Ok(true) => {}
+            Ok(false) => warn!("the heartbeat watcher's listener is not connected; it stops at its next wake-up"),
+            Err(e) => {
+                warn!(error = %e, "cannot wake the heartbeat watcher; it stops at its next wake-up")
+            }
         }
         let _ = self.thread.join();
     }
@@ -528,46 +525,59 @@ struct Watch<'a> {
 }
 
 impl Watch<'_> {
-    fn run(&self, node: &iceoryx2::prelude::Node<Ipc>, listener: &iceoryx2::port::listener::Listener<Ipc>, stop: &AtomicBool) {
-        let started = MonoTime::now();
-        let mut last_beat: Option<MonoTime> = None;
-        while !stop.load(Ordering::Acquire) {
-            let since = last_beat.unwrap_or(started);
-            let silence_ends = since.saturating_add(self.timeout);
-            if silence_ends.has_passed() && self.state() != PLANNER_DEAD {
-                let silent_for = MonoTime::now().saturating_duration_since(since);
-                // Free what a killed planner left behind, so clients see the disconnect.
-                cleanup_dead_nodes(node);
-                self.dead(match last_beat {
-                    None => PlannerDown::NeverSeen { waited: silent_for },
-                    Some(_) => PlannerDown::HeartbeatLost { silent_for },
-                });
+    fn run(&self, node: &Node<Ipc>, listener: &Listener<Ipc>, stop: &AtomicBool) {
+        // The robot owns its signals: the WaitSet installs no handler.
+        let waitset = match WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>() {
+            Ok(waitset) => waitset,
+            Err(e) => {
+                error!(error = ?e, "cannot create the heartbeat WaitSet; the planner is not watched");
+                return;
             }
-            let wait = match silence_ends.remaining() {
-                Duration::ZERO => self.timeout, // already dead: wait for it to come back
-                left => left,
+        };
+        // Every event on the listener restarts the deadline; a missed beat wakes us.
+        let guard = match waitset.attach_deadline(listener, self.timeout) {
+            Ok(guard) => guard,
+            Err(e) => {
+                error!(error = ?e, "cannot attach the heartbeat to the WaitSet; the planner is not watched");
+                return;
+            }
+        };
+        let mut liveness = Liveness::new(Some(self.timeout), false);
+        while !stop.load(Ordering::Acquire) {
+            // Drain, judge, wait: a beat that lands after the drain wakes the wait at once.
+            match wait_events(listener, Duration::ZERO, &self.names.heartbeat) {
+                Ok(seen) => liveness.observe(seen),
+                Err(e) => error!(error = %e, "reading the heartbeat failed"),
+            }
+            if stop.load(Ordering::Acquire) {
+                break;
+            }
+            match liveness.verdict() {
+                Some(why) => self.dead(node, why),
+                None if liveness.seen_alive() => self.alive(),
+                None => {}
+            }
+            // The WaitSet's deadline wakes us when a beat is overdue. It restarts on any event,
+            // also one that is no beat (a cleaned-up peer's PEER_DEAD), so the silence's own end
+            // bounds the wait too; once the planner is dead, look again every timeout.
+            let wait = match liveness.silence_ends().map(MonoTime::remaining) {
+                Some(left) if !left.is_zero() => left,
+                _ => self.timeout,
             };
-            let seen = match wait_events(listener, wait, &self.names.heartbeat) {
-                Ok(seen) => seen,
+            let mut missed = false;
+            let result = waitset.wait_and_process_once_with_timeout(
+                |id| {
+                    missed |= id.has_missed_deadline(&guard);
+                    CallbackProgression::Continue
+                },
+                wait,
+            );
+            match result {
+                Ok(_) if missed => debug!(planner = self.names.name(), "heartbeat deadline missed"),
+                Ok(_) => {}
                 Err(e) => {
-                    error!(error = %e, "heartbeat wait failed; retrying after the timeout");
+                    error!(error = ?e, "heartbeat wait failed; retrying after the timeout");
                     std::thread::sleep(self.timeout);
-                    continue;
-                }
-            };
-            if seen.contains(event::SHUTDOWN) {
-                last_beat = Some(MonoTime::now());
-                if self.state() != PLANNER_DEAD {
-                    self.dead(PlannerDown::ShutDown);
-                }
-            } else if seen.contains(event::SIGNAL) {
-                last_beat = Some(MonoTime::now());
-                if self.state() != PLANNER_ALIVE {
-                    self.shared.planner.store(PLANNER_ALIVE, Ordering::Release);
-                    info!(planner = self.names.name(), "planner heartbeat seen");
-                    if let Some(f) = &self.on_alive {
-                        run_callback("planner-alive callback", f);
-                    }
                 }
             }
         }
@@ -577,7 +587,25 @@ impl Watch<'_> {
         self.shared.planner.load(Ordering::Acquire)
     }
 
-    fn dead(&self, why: PlannerDown) {
+    fn alive(&self) {
+        if self.state() == PLANNER_ALIVE {
+            return;
+        }
+        self.shared.planner.store(PLANNER_ALIVE, Ordering::Release);
+        info!(planner = self.names.name(), "planner heartbeat seen");
+        if let Some(f) = &self.on_alive {
+            run_callback("planner-alive callback", f);
+        }
+    }
+
+    fn dead(&self, node: &Node<Ipc>, why: PlannerGone) {
+        if self.state() == PLANNER_DEAD {
+            return;
+        }
+        if why != PlannerGone::ShutDown {
+            // Free what a killed planner left behind, so clients see the disconnect.
+            cleanup_dead_nodes(node);
+        }
         self.shared.planner.store(PLANNER_DEAD, Ordering::Release);
         error!(planner = self.names.name(), ?why, "planner is dead");
         if let Some(f) = &self.on_dead {

@@ -6,10 +6,10 @@
 //!
 //! | service | pattern | who notifies / sends | who waits |
 //! |---|---|---|---|
-//! | `tandem/<name>/plan` | request-response [`DeviationRequest`] → [`PlanResponse`] | clients | the server |
+//! | `tandem/<name>/plan` | request-response [`DeviationRequest`] (user header [`RequestHeader`]) → [`PlanResponse`] | clients | the server |
 //! | `tandem/<name>/wake/server` | event | clients, after each request | the server |
-//! | `tandem/<name>/wake/client` | event | the server, after each response | clients |
-//! | `tandem/<name>/heartbeat` | event | the server, periodically | clients, monitors |
+//! | `tandem/<name>/wake/client` | event | the server: after each response to the one client that asked, on shutdown to all | clients |
+//! | `tandem/<name>/heartbeat` | event | the server, every [`DEFAULT_HEARTBEAT_PERIOD`] | clients, monitors |
 //!
 //! # Wake-ups
 //!
@@ -17,9 +17,14 @@
 //! polling collapses when both cores of the robot computer are busy). So every send is
 //! followed by a notification on an event service beside it, and the other side blocks in
 //! `Listener::timed_wait`. The order "drain, wait, drain" makes this race-free: an event sent
-//! before the wait makes the wait return at once. The client wake-up is a broadcast: every
-//! client of the planner wakes on every response and checks whether it is its own (a robot has
-//! one or a few clients; per-client wake services would be the next step if that changes).
+//! before the wait makes the wait return at once.
+//!
+//! The client wake-up is targeted, as in iceoryx2's `request_response_with_events` example:
+//! every client has its own listener on `wake/client` and writes that listener's id into each
+//! request's user header ([`RequestHeader::wake_listener`]); after sending the response the
+//! server notifies that one listener (`Notifier::for_each_listener` and its single-listener
+//! `Monofier`). Other clients sleep on. The goodbye of a graceful shutdown is still a broadcast
+//! on `wake/client` (and on `heartbeat`), so every client learns it at once.
 //!
 //! # Liveness
 //!
@@ -28,9 +33,11 @@
 //! - the **client's deadline** is the only safe bound, and every wait here is bounded by it;
 //! - the server publishes a **heartbeat** ([`ServerEndpoint::publish_heartbeat`], or a
 //!   [`HeartbeatPublisher`] in a timer thread, every [`DEFAULT_HEARTBEAT_PERIOD`]); clients and
-//!   the [`DeadlineMonitor`](crate::DeadlineMonitor) call a planner dead after
-//!   [`DEFAULT_HEARTBEAT_TIMEOUT`] of silence, and the server says goodbye on a graceful
-//!   shutdown;
+//!   the [`DeadlineMonitor`](crate::DeadlineMonitor) call a planner gone
+//!   ([`PlannerGone`](crate::PlannerGone)) after [`DEFAULT_HEARTBEAT_TIMEOUT`] of silence, and
+//!   the server says goodbye on a graceful shutdown. The monitor sleeps on the heartbeat with
+//!   an iceoryx2 `WaitSet` deadline (`WaitSet::attach_deadline`), which wakes it when a beat is
+//!   overdue; a client reads the heartbeat without waiting, whenever it sends or checks;
 //! - the server runs **dead-node cleanup** when it starts (so a restarted daemon takes over the
 //!   shared memory of the one that crashed, and serves the clients that are still open, without
 //!   anyone removing files by hand) and then every [`DEFAULT_CLEANUP_INTERVAL`] (so clients
@@ -51,16 +58,18 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use tracing::{debug, info, warn};
 
 use crate::clock::MonoTime;
-use crate::wire::{BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, RequestId, WireError};
+use crate::wire::{
+    BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, RequestHeader, RequestId, WireError,
+};
 
 /// The iceoryx2 service flavour used throughout: inter-process, with thread-safe ports so that
 /// a [`crate::Client`], a [`ServerEndpoint`] or an [`IncomingRequest`] can move between threads.
 pub type Ipc = ipc_threadsafe::Service;
 
-/// How often the daemon should publish its heartbeat.
-pub const DEFAULT_HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
-/// How long clients and monitors wait for a heartbeat before they call the planner dead
-/// (five periods).
+/// How often the daemon publishes its heartbeat (`tandem serve` beats every 50 ms).
+pub const DEFAULT_HEARTBEAT_PERIOD: Duration = Duration::from_millis(50);
+/// How long clients and monitors wait for a heartbeat before they call the planner gone
+/// (ten periods: a daemon that misses a few beats under load is not called dead).
 pub const DEFAULT_HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(500);
 /// How often the server removes the resources of dead peers.
 pub const DEFAULT_CLEANUP_INTERVAL: Duration = Duration::from_secs(1);
@@ -72,11 +81,12 @@ pub const MAX_IN_FLIGHT_PER_CLIENT: usize = 8;
 /// Event ids. Every event service is built by [`event_service`] with the same settings, so
 /// either side may create it.
 pub(crate) mod event {
-    /// wake/server: a request was sent. wake/client: a response was sent. heartbeat: a beat.
+    /// wake/server: a request was sent. wake/client: a response to this client was sent.
+    /// heartbeat: a beat.
     pub(crate) const SIGNAL: usize = 1;
-    /// wake/client, heartbeat: the server is shutting down gracefully.
+    /// wake/client, heartbeat: the server is shutting down gracefully (sent to every listener).
     pub(crate) const SHUTDOWN: usize = 2;
-    /// heartbeat: a monitor wakes its own watcher thread to stop it (others ignore it).
+    /// heartbeat: a monitor wakes its own watcher thread, and no other listener, to stop it.
     pub(crate) const MONITOR_STOP: usize = 3;
     /// Sent by iceoryx2 when a dead node's notifier is cleaned up: a hint to look again.
     pub(crate) const PEER_DEAD: usize = 4;
@@ -152,7 +162,8 @@ pub struct ServiceNames {
     pub plan: ServiceName,
     /// `tandem/<name>/wake/server`, event.
     pub server_wake: ServiceName,
-    /// `tandem/<name>/wake/client`, event.
+    /// `tandem/<name>/wake/client`, event: one listener per client, woken alone for its own
+    /// responses (see the [module docs](self)).
     pub client_wake: ServiceName,
     /// `tandem/<name>/heartbeat`, event.
     pub heartbeat: ServiceName,
@@ -176,9 +187,8 @@ impl ServiceNames {
         if let Some(c) = name.chars().find(|c| !(c.is_ascii_alphanumeric() || "_-./".contains(*c))) {
             return Err(invalid(&format!("character {c:?} is not allowed (use letters, digits, `_`, `-`, `.`, `/`)")));
         }
-        let make = |suffix: &str| {
-            ServiceName::new(&format!("tandem/{name}/{suffix}")).map_err(|e| invalid(&format!("{e:?}")))
-        };
+        let make =
+            |suffix: &str| ServiceName::new(&format!("tandem/{name}/{suffix}")).map_err(|e| invalid(&format!("{e:?}")));
         Ok(Self {
             name: name.to_owned(),
             plan: make("plan")?,
@@ -197,11 +207,8 @@ impl ServiceNames {
 
 pub(crate) fn create_node(role: &str, handle_signals: bool) -> Result<Node<Ipc>, TransportError> {
     let name = NodeName::new(role).map_err(|e| TransportError::Node(format!("node name {role:?}: {e:?}").into()))?;
-    let mode = if handle_signals {
-        SignalHandlingMode::HandleTerminationRequests
-    } else {
-        SignalHandlingMode::Disabled
-    };
+    let mode =
+        if handle_signals { SignalHandlingMode::HandleTerminationRequests } else { SignalHandlingMode::Disabled };
     NodeBuilder::new()
         .name(&name)
         .signal_handling_mode(mode)
@@ -242,6 +249,29 @@ pub(crate) fn notify(notifier: &Notifier<Ipc>, id: usize, name: &ServiceName) ->
         .map_err(|e| TransportError::io("notify", name, e))
 }
 
+/// Wakes only the listener with id `listener` (a `UniqueListenerId` value) on `notifier`'s
+/// service, with event `id`, the way iceoryx2's `request_response_with_events` example does.
+/// Returns `false` when no such listener is connected (it is gone: nothing to wake).
+pub(crate) fn notify_listener(
+    notifier: &Notifier<Ipc>,
+    listener: u128,
+    id: usize,
+    name: &ServiceName,
+) -> Result<bool, TransportError> {
+    let mut result = Ok(false);
+    notifier.for_each_listener(|monofier, details| {
+        if details.listener_id.value() != listener {
+            return CallbackProgression::Continue;
+        }
+        result = monofier
+            .notify_with_custom_event_id(EventId::new(id))
+            .map(|()| true)
+            .map_err(|e| TransportError::io("notify a listener", name, e));
+        CallbackProgression::Stop
+    });
+    result
+}
+
 /// Waits on `listener` for at most `timeout` and returns the ids it saw (deduplicated, small).
 pub(crate) fn wait_events(
     listener: &Listener<Ipc>,
@@ -265,7 +295,7 @@ pub(crate) fn wait_events(
 pub(crate) struct EventSet(u32);
 
 impl EventSet {
-    fn insert(&mut self, id: usize) {
+    pub(crate) fn insert(&mut self, id: usize) {
         if id < 32 {
             self.0 |= 1 << id;
         }
@@ -303,7 +333,9 @@ pub enum ServerError {
     /// The planner's service exists with settings this server cannot use (it was created
     /// with fewer `max_clients`, or by a build with other wire types) and is still held open
     /// by some peer.
-    #[error("service `{service}` exists with incompatible settings ({detail}); start with the settings it was created with, or stop every peer that holds it")]
+    #[error(
+        "service `{service}` exists with incompatible settings ({detail}); start with the settings it was created with, or stop every peer that holds it"
+    )]
     IncompatibleService {
         /// The iceoryx2 service name.
         service: String,
@@ -379,6 +411,7 @@ impl ServerEndpointBuilder {
         let plan = node
             .service_builder(&names.plan)
             .request_response::<DeviationRequest, PlanResponse>()
+            .request_user_header::<RequestHeader>()
             .max_servers(1)
             .max_clients(self.max_clients)
             .max_nodes(self.max_clients.saturating_add(4))
@@ -386,17 +419,12 @@ impl ServerEndpointBuilder {
             .max_response_buffer_size(2)
             .open_or_create()
             .map_err(|e| match e {
-                RequestResponseOpenOrCreateError::RequestResponseOpenError(open) => ServerError::IncompatibleService {
-                    service: names.plan.to_string(),
-                    detail: format!("{open:?}"),
-                },
+                RequestResponseOpenOrCreateError::RequestResponseOpenError(open) => {
+                    ServerError::IncompatibleService { service: names.plan.to_string(), detail: format!("{open:?}") }
+                }
                 e => TransportError::Service { service: names.plan.to_string(), source: e.into() }.into(),
             })?;
-        let server = match plan
-            .server_builder()
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-        {
+        let server = match plan.server_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create() {
             Ok(server) => server,
             Err(ServerCreateError::ExceedsMaxSupportedServers) => {
                 return Err(ServerError::AlreadyRunning { service: names.name().to_owned() });
@@ -427,8 +455,8 @@ impl ServerEndpointBuilder {
     }
 }
 
-type PlanServer = Server<Ipc, DeviationRequest, (), PlanResponse, ()>;
-type PlanActiveRequest = ActiveRequest<Ipc, DeviationRequest, (), PlanResponse, ()>;
+type PlanServer = Server<Ipc, DeviationRequest, RequestHeader, PlanResponse, ()>;
+type PlanActiveRequest = ActiveRequest<Ipc, DeviationRequest, RequestHeader, PlanResponse, ()>;
 
 /// The planner daemon's end of the IPC.
 ///
@@ -592,6 +620,7 @@ impl Drop for ServerEndpoint {
     fn drop(&mut self) {
         // Best effort: clients then see ServiceGone at once instead of at their deadline.
         let _ = notify(&self.heartbeat_notifier, event::SHUTDOWN, &self.names.heartbeat);
+        // A broadcast: every client's listener gets the goodbye.
         let _ = notify(&self.response_notifier, event::SHUTDOWN, &self.names.client_wake);
         info!(service = self.names.name(), "Tandem server endpoint shut down");
     }
@@ -666,7 +695,7 @@ impl IncomingRequest {
     }
 
     /// Sends `response` (its request id and time stamps are filled in here) and wakes the
-    /// clients.
+    /// client that sent the request, and no other.
     ///
     /// # Errors
     /// [`ServerError::Transport`] when iceoryx2 cannot send (e.g. the client is gone).
@@ -674,15 +703,13 @@ impl IncomingRequest {
         let mut out = *response;
         out.request_id = self.raw().request_id;
         out.received_at_ns = self.received_at.as_nanos();
-        let loan = self
-            .active
-            .loan_uninit()
-            .map_err(|e| TransportError::io("loan a response", &self.service, e))?;
+        let loan = self.active.loan_uninit().map_err(|e| TransportError::io("loan a response", &self.service, e))?;
         out.sent_at_ns = MonoTime::now().as_nanos();
-        loan.write_payload(out)
-            .send()
-            .map_err(|e| TransportError::io("send a response", &self.service, e))?;
-        notify(&self.notifier, event::SIGNAL, &self.service)?;
+        loan.write_payload(out).send().map_err(|e| TransportError::io("send a response", &self.service, e))?;
+        let listener = self.active.user_header().wake_listener;
+        if !notify_listener(&self.notifier, listener, event::SIGNAL, &self.service)? {
+            debug!(request_id = out.request_id, "the client's wake-up listener is gone; answer sent, nobody woken");
+        }
         Ok(())
     }
 

@@ -9,6 +9,7 @@
 //! | direction | raw | rich | check |
 //! |---|---|---|---|
 //! | client → server | [`DeviationRequest`] | [`DeviationEvent`] | [`DeviationEvent::try_from`] |
+//! | client → server | [`RequestHeader`] (iceoryx2 user header) | — | none needed: only routes the wake-up |
 //! | server → client | [`PlanResponse`] | [`BackupPlan`] | [`BackupPlan::try_from`] |
 //!
 //! The type names given to iceoryx2 (`#[type_name]`) carry a version: a client and a server
@@ -24,9 +25,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 use crate::clock::{MonoTime, duration_nanos};
-
-/// Most points of a human path that a request carries (SPEC §5).
-pub const MAX_PATH_POINTS: usize = 64;
+pub use tandem_types::{Deviation, ErrorReason, InputError, MAX_PATH_POINTS, PlanStatus, Planner, UnknownCode};
 /// Most waypoints of a plan that a response carries.
 pub const MAX_WAYPOINTS: usize = 256;
 
@@ -47,6 +46,15 @@ pub enum WireError {
     /// The human path has no point; it must start with the human's current position p_h(0).
     #[error("human path is empty: a deviation needs at least its start point p_h(0)")]
     EmptyPath,
+    /// The human path has one point: a deviation needs its start and at least one more.
+    #[error("human path has {len} point; a deviation needs its start p_h(0) and at least one more")]
+    TooFewPoints {
+        /// Points given.
+        len: usize,
+    },
+    /// The human path's length is not a finite positive number.
+    #[error("human path has zero (or no finite) length")]
+    ZeroLength,
     /// The human path has more points than a request can carry.
     #[error("human path has {len} points, more than the {max} a request can carry")]
     PathTooLong {
@@ -111,7 +119,8 @@ impl WireError {
     #[must_use]
     pub fn reason(&self) -> ErrorReason {
         match self {
-            Self::EmptyPath => ErrorReason::EmptyPath,
+            Self::EmptyPath | Self::ZeroLength => ErrorReason::EmptyPath,
+            Self::TooFewPoints { .. } => ErrorReason::TooFewPoints,
             Self::PathTooLong { .. } => ErrorReason::PathTooLong,
             Self::NonFinite { .. } => ErrorReason::NonFinite,
             Self::MissingDeadline => ErrorReason::MissingDeadline,
@@ -124,129 +133,48 @@ impl WireError {
     }
 }
 
-macro_rules! wire_enum {
-    (
-        $(#[$meta:meta])*
-        $name:ident, $what:literal { $( $(#[$vmeta:meta])* $variant:ident = $code:literal ),+ $(,)? }
-    ) => {
-        $(#[$meta])*
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-        #[serde(rename_all = "snake_case")]
-        pub enum $name {
-            $( $(#[$vmeta])* $variant ),+
+impl From<InputError> for WireError {
+    /// The core's verdict on a deviation, in the wire's words.
+    fn from(e: InputError) -> Self {
+        match e {
+            InputError::NotFinite { field, value, .. } => Self::NonFinite { field, value },
+            InputError::TooFewPoints(0) => Self::EmptyPath,
+            InputError::TooFewPoints(len) => Self::TooFewPoints { len },
+            InputError::TooManyPoints(len) => Self::PathTooLong { len, max: MAX_PATH_POINTS },
+            InputError::ZeroLength => Self::ZeroLength,
         }
-
-        impl $name {
-            /// The byte that stands for this value on the wire.
-            #[must_use]
-            pub const fn code(self) -> u8 {
-                match self { $( Self::$variant => $code ),+ }
-            }
-
-            /// The value a wire byte stands for.
-            ///
-            /// # Errors
-            /// [`WireError::UnknownCode`] for a byte with no meaning.
-            pub const fn from_code(code: u8) -> Result<Self, WireError> {
-                match code {
-                    $( $code => Ok(Self::$variant), )+
-                    _ => Err(WireError::UnknownCode { what: $what, code }),
-                }
-            }
-        }
-
-        impl fmt::Display for $name {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                let name = match self { $( Self::$variant => stringify!($variant) ),+ };
-                // snake_case of the CamelCase variant, as serde writes it
-                let mut out = String::new();
-                for (i, c) in name.chars().enumerate() {
-                    if c.is_ascii_uppercase() {
-                        if i > 0 { out.push('_'); }
-                        out.push(c.to_ascii_lowercase());
-                    } else {
-                        out.push(c);
-                    }
-                }
-                f.write_str(&out)
-            }
-        }
-    };
-}
-
-wire_enum! {
-    /// The outcome of a request (SPEC §10). Only [`PlanStatus::Ok`] and
-    /// [`PlanStatus::Fallback`] carry a plan the robot may follow.
-    PlanStatus, "status" {
-        /// A valid plan from the requested (or default) planner.
-        Ok = 1,
-        /// A valid plan, found by the fallback planner (plain RRT).
-        Fallback = 2,
-        /// The start or the human's own path is blocked: no valid plan exists.
-        Infeasible = 3,
-        /// Nothing found within the budget.
-        NoPlan = 4,
-        /// The request was refused; the reason is in [`BackupPlan::reason`].
-        BadRequest = 5,
     }
 }
 
-impl PlanStatus {
-    /// Whether a plan with this status may be followed (`ok` or `fallback`).
-    #[must_use]
-    pub const fn is_usable(self) -> bool {
-        matches!(self, Self::Ok | Self::Fallback)
+impl From<UnknownCode> for WireError {
+    fn from(UnknownCode { what, code }: UnknownCode) -> Self {
+        Self::UnknownCode { what, code }
     }
 }
 
-wire_enum! {
-    /// The planner that produced a plan.
-    Planner, "planner" {
-        /// Plain RRT in (s, θ) (SPEC §7).
-        Rrt = 1,
-        /// GuidanceNet-guided RRT (SPEC §7).
-        Guided = 2,
-        /// A lattice planner.
-        Lattice = 3,
+/// The planner-preference byte: 1 = the service's choice (`auto`), otherwise 1 + the
+/// [`Planner::code`] asked for (2 = rrt, 3 = guided, 4 = lattice).
+#[must_use]
+pub const fn preference_code(planner: Option<Planner>) -> u8 {
+    match planner {
+        None => 1,
+        Some(p) => 1 + p.code(),
     }
 }
 
-wire_enum! {
-    /// Which planner a client asks for.
-    PlannerPreference, "planner preference" {
-        /// The service's default.
-        Auto = 1,
-        /// Plain RRT.
-        Rrt = 2,
-        /// Guided RRT.
-        Guided = 3,
-        /// Lattice.
-        Lattice = 4,
-    }
-}
-
-wire_enum! {
-    /// Why a request was refused or failed, carried with `bad_request` (and optionally other
-    /// statuses).
-    ErrorReason, "error reason" {
-        /// The human path was empty.
-        EmptyPath = 1,
-        /// The human path was longer than [`MAX_PATH_POINTS`].
-        PathTooLong = 2,
-        /// A number was NaN or infinite.
-        NonFinite = 3,
-        /// No deadline was given.
-        MissingDeadline = 4,
-        /// A code byte had no meaning.
-        UnknownCode = 5,
-        /// The deadline had already passed when the request was read.
-        DeadlinePassed = 6,
-        /// The service had too much work to take the request.
-        Overloaded = 7,
-        /// The service failed internally.
-        Internal = 8,
-        /// The request names something the service does not have (e.g. a planner).
-        Unsupported = 9,
+/// The planner a preference byte asks for (`None` = the service's choice).
+///
+/// # Errors
+/// [`WireError::UnknownCode`] for a byte with no meaning.
+pub const fn preference_from_code(code: u8) -> Result<Option<Planner>, WireError> {
+    const WHAT: &str = "planner preference";
+    match code {
+        1 => Ok(None),
+        2..=u8::MAX => match Planner::from_code(code - 1) {
+            Ok(p) => Ok(Some(p)),
+            Err(_) => Err(WireError::UnknownCode { what: WHAT, code }),
+        },
+        0 => Err(WireError::UnknownCode { what: WHAT, code }),
     }
 }
 
@@ -274,7 +202,7 @@ pub struct DeviationRequest {
     pub path: [[f64; 2]; MAX_PATH_POINTS],
     /// How many points of `path` are used; 1..=[`MAX_PATH_POINTS`].
     pub path_len: u32,
-    /// [`PlannerPreference::code`].
+    /// [`preference_code`]: 1 = auto, else 1 + [`Planner::code`].
     pub planner: u8,
     /// Explicit padding, always zero.
     pub reserved: [u8; 3],
@@ -300,6 +228,20 @@ impl Default for DeviationRequest {
     fn default() -> Self {
         Self::ZEROED
     }
+}
+
+/// The iceoryx2 user header of every request: whom the server wakes when the answer is sent.
+///
+/// `wake_listener` is the [`UniqueListenerId`](iceoryx2::port::listener::Listener::id) value
+/// of the client's listener on `tandem/<name>/wake/client`; the server notifies that listener
+/// alone. An id that matches no listener (0, or a client that is gone) wakes nobody: the
+/// answer is still sent, and a client that polls still finds it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tandem::RequestHeader.v1")]
+pub struct RequestHeader {
+    /// The requesting client's wake-up listener id; 0 = none.
+    pub wake_listener: u128,
 }
 
 /// A plan (SPEC §6, §10) as it travels from server to client.
@@ -365,12 +307,7 @@ impl PlanResponse {
     /// A `bad_request` answer to `request_id` with its reason.
     #[must_use]
     pub fn rejected(request_id: RequestId, reason: ErrorReason) -> Self {
-        Self {
-            request_id: request_id.0,
-            status: PlanStatus::BadRequest.code(),
-            reason: reason.code(),
-            ..Self::ZEROED
-        }
+        Self { request_id: request_id.0, status: PlanStatus::BadRequest.code(), reason: reason.code(), ..Self::ZEROED }
     }
 
     /// The wire form of `plan` as the answer to `request_id`.
@@ -417,11 +354,7 @@ impl Default for PlanResponse {
 }
 
 fn finite(field: impl FnOnce() -> String, value: f64) -> Result<f64, WireError> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(WireError::NonFinite { field: field(), value })
-    }
+    if value.is_finite() { Ok(value) } else { Err(WireError::NonFinite { field: field(), value }) }
 }
 
 fn finite_points(name: &str, points: &[[f64; 2]]) -> Result<(), WireError> {
@@ -432,48 +365,50 @@ fn finite_points(name: &str, points: &[[f64; 2]]) -> Result<(), WireError> {
     Ok(())
 }
 
-/// A validated deviation event (SPEC §5): θ0, the human's path of 1..=64 finite points and a
-/// deadline, plus the client's wishes for the planner.
+/// A validated deviation event (SPEC §5): a [`Deviation`] — θ0 and the human's path, checked
+/// by the one validation the planners use — and a deadline, plus the client's wishes for the
+/// planner.
 ///
 /// Every value of this type has passed the checks, whichever side built it: construct it with
 /// [`DeviationEvent::new`] (client) or [`DeviationEvent::try_from`] a [`DeviationRequest`]
-/// (server).
+/// (server). The server plans its [`DeviationEvent::deviation`] without checking it again.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DeviationEvent {
-    theta0: f64,
-    human_path: Vec<[f64; 2]>,
+    #[serde(flatten)]
+    deviation: Deviation,
     deadline: MonoTime,
-    planner: PlannerPreference,
+    planner: Option<Planner>,
     seed: u64,
     budget: Option<Duration>,
 }
 
 impl DeviationEvent {
     /// A deviation starting at `human_path[0]` with orientation `theta0`, to be answered by
-    /// `deadline`; default planner, seed 0, no budget hint.
+    /// `deadline`; the service's planner, seed 0, no budget hint.
     ///
     /// # Errors
-    /// [`WireError::EmptyPath`], [`WireError::PathTooLong`], [`WireError::NonFinite`],
-    /// [`WireError::MissingDeadline`] (a deadline of 0 ns).
+    /// [`WireError::EmptyPath`], [`WireError::TooFewPoints`], [`WireError::PathTooLong`],
+    /// [`WireError::NonFinite`], [`WireError::ZeroLength`], [`WireError::MissingDeadline`]
+    /// (a deadline of 0 ns).
     pub fn new(theta0: f64, human_path: Vec<[f64; 2]>, deadline: MonoTime) -> Result<Self, WireError> {
-        finite(|| "theta0".to_owned(), theta0)?;
-        if human_path.is_empty() {
-            return Err(WireError::EmptyPath);
-        }
-        if human_path.len() > MAX_PATH_POINTS {
-            return Err(WireError::PathTooLong { len: human_path.len(), max: MAX_PATH_POINTS });
-        }
-        finite_points("human_path", &human_path)?;
+        let deviation = Deviation::from_pairs(theta0, &human_path)?;
         if deadline.as_nanos() == 0 {
             return Err(WireError::MissingDeadline);
         }
-        Ok(Self { theta0, human_path, deadline, planner: PlannerPreference::Auto, seed: 0, budget: None })
+        Ok(Self { deviation, deadline, planner: None, seed: 0, budget: None })
     }
 
     /// The same event, asking for `planner`.
     #[must_use]
-    pub fn with_planner(mut self, planner: PlannerPreference) -> Self {
-        self.planner = planner;
+    pub fn with_planner(mut self, planner: Planner) -> Self {
+        self.planner = Some(planner);
+        self
+    }
+
+    /// The same event, leaving the planner to the service (`auto`).
+    #[must_use]
+    pub fn with_service_planner(mut self) -> Self {
+        self.planner = None;
         self
     }
 
@@ -503,16 +438,22 @@ impl DeviationEvent {
         Ok(self)
     }
 
+    /// The validated deviation: what the planners take.
+    #[must_use]
+    pub fn deviation(&self) -> &Deviation {
+        &self.deviation
+    }
+
     /// θ0 in radians.
     #[must_use]
     pub fn theta0(&self) -> f64 {
-        self.theta0
+        self.deviation.theta0()
     }
 
-    /// The human's path p_h(0..T), 1..=64 points, world frame, metres.
+    /// The human's path p_h(0..T), 2..=64 points, world frame, metres.
     #[must_use]
-    pub fn human_path(&self) -> &[[f64; 2]] {
-        &self.human_path
+    pub fn human_path(&self) -> &[nalgebra::Point2<f64>] {
+        self.deviation.path().points()
     }
 
     /// When the answer must be back.
@@ -521,9 +462,9 @@ impl DeviationEvent {
         self.deadline
     }
 
-    /// The planner asked for.
+    /// The planner asked for; `None` leaves the choice to the service (`auto`).
     #[must_use]
-    pub fn planner(&self) -> PlannerPreference {
+    pub fn planner(&self) -> Option<Planner> {
         self.planner
     }
 
@@ -548,15 +489,16 @@ impl DeviationEvent {
             deadline_ns: self.deadline.as_nanos(),
             seed: self.seed,
             budget_ns: self.budget.map_or(0, duration_nanos),
-            theta0: self.theta0,
-            planner: self.planner.code(),
+            theta0: self.theta0(),
+            planner: preference_code(self.planner),
             ..DeviationRequest::ZEROED
         };
-        for (slot, &p) in out.path.iter_mut().zip(&self.human_path) {
-            *slot = p;
+        let points = self.human_path();
+        for (slot, p) in out.path.iter_mut().zip(points) {
+            *slot = [p.x, p.y];
         }
-        // The constructor bounded the length by MAX_PATH_POINTS.
-        out.path_len = u32::try_from(self.human_path.len()).unwrap_or(0);
+        // Deviation bounded the length by MAX_PATH_POINTS.
+        out.path_len = u32::try_from(points.len()).unwrap_or(0);
         out
     }
 }
@@ -569,15 +511,10 @@ impl TryFrom<&DeviationRequest> for DeviationEvent {
         if len == 0 {
             return Err(WireError::EmptyPath);
         }
-        let points = raw
-            .path
-            .get(..len)
-            .ok_or(WireError::PathTooLong { len, max: MAX_PATH_POINTS })?;
-        let planner = PlannerPreference::from_code(raw.planner)?;
-        let event = Self::new(raw.theta0, points.to_vec(), MonoTime::from_nanos(raw.deadline_ns))?
-            .with_planner(planner)
-            .with_seed(raw.seed)
-            .with_budget(Duration::from_nanos(raw.budget_ns));
+        let points = raw.path.get(..len).ok_or(WireError::PathTooLong { len, max: MAX_PATH_POINTS })?;
+        let planner = preference_from_code(raw.planner)?;
+        let event = Self::new(raw.theta0, points.to_vec(), MonoTime::from_nanos(raw.deadline_ns))?;
+        let event = Self { planner, ..event }.with_seed(raw.seed).with_budget(Duration::from_nanos(raw.budget_ns));
         Ok(event)
     }
 }
@@ -654,10 +591,7 @@ impl BackupPlan {
             return Err(WireError::TooManyWaypoints { len: self.waypoints.len(), max: MAX_WAYPOINTS });
         }
         if self.theta_at_vertices.len() > MAX_PATH_POINTS {
-            return Err(WireError::TooManyVertices {
-                len: self.theta_at_vertices.len(),
-                max: MAX_PATH_POINTS,
-            });
+            return Err(WireError::TooManyVertices { len: self.theta_at_vertices.len(), max: MAX_PATH_POINTS });
         }
         if self.robot_path.len() != self.waypoints.len() {
             return Err(WireError::RobotPathMismatch {
@@ -696,19 +630,11 @@ impl TryFrom<&PlanResponse> for BackupPlan {
             code => Some(ErrorReason::from_code(code)?),
         };
         let n = usize::try_from(raw.waypoint_len).unwrap_or(usize::MAX);
-        let waypoints = raw
-            .waypoints
-            .get(..n)
-            .ok_or(WireError::TooManyWaypoints { len: n, max: MAX_WAYPOINTS })?;
-        let robot_path = raw
-            .robot_path
-            .get(..n)
-            .ok_or(WireError::TooManyWaypoints { len: n, max: MAX_WAYPOINTS })?;
+        let waypoints = raw.waypoints.get(..n).ok_or(WireError::TooManyWaypoints { len: n, max: MAX_WAYPOINTS })?;
+        let robot_path = raw.robot_path.get(..n).ok_or(WireError::TooManyWaypoints { len: n, max: MAX_WAYPOINTS })?;
         let nv = usize::try_from(raw.vertex_len).unwrap_or(usize::MAX);
-        let thetas = raw
-            .theta_at_vertices
-            .get(..nv)
-            .ok_or(WireError::TooManyVertices { len: nv, max: MAX_PATH_POINTS })?;
+        let thetas =
+            raw.theta_at_vertices.get(..nv).ok_or(WireError::TooManyVertices { len: nv, max: MAX_PATH_POINTS })?;
         let plan = Self {
             status,
             planner,
@@ -765,7 +691,7 @@ mod tests {
     fn deviation_round_trips_through_the_wire() {
         let event = DeviationEvent::new(1.25, straight_path(7), deadline())
             .unwrap()
-            .with_planner(PlannerPreference::Guided)
+            .with_planner(Planner::Guided)
             .with_seed(42)
             .with_budget(Duration::from_micros(1500));
         let raw = event.to_request(RequestId(9), MonoTime::from_nanos(77));
@@ -808,9 +734,8 @@ mod tests {
 
     #[test]
     fn raw_request_rejects_every_invalid_input() {
-        let good = DeviationEvent::new(0.5, straight_path(3), deadline())
-            .unwrap()
-            .to_request(RequestId(1), MonoTime::now());
+        let good =
+            DeviationEvent::new(0.5, straight_path(3), deadline()).unwrap().to_request(RequestId(1), MonoTime::now());
 
         let mut raw = good;
         raw.path_len = 0;
@@ -956,16 +881,11 @@ mod tests {
 
     #[test]
     fn statuses_use_the_spec_names() {
-        let names: Vec<String> = [
-            PlanStatus::Ok,
-            PlanStatus::Fallback,
-            PlanStatus::Infeasible,
-            PlanStatus::NoPlan,
-            PlanStatus::BadRequest,
-        ]
-        .iter()
-        .map(|s| serde_json::to_string(s).unwrap())
-        .collect();
+        let names: Vec<String> =
+            [PlanStatus::Ok, PlanStatus::Fallback, PlanStatus::Infeasible, PlanStatus::NoPlan, PlanStatus::BadRequest]
+                .iter()
+                .map(|s| serde_json::to_string(s).unwrap())
+                .collect();
         assert_eq!(names, [r#""ok""#, r#""fallback""#, r#""infeasible""#, r#""no_plan""#, r#""bad_request""#]);
         assert_eq!(PlanStatus::NoPlan.to_string(), "no_plan");
         assert_eq!(serde_json::to_string(&Planner::Guided).unwrap(), r#""guided""#);

@@ -14,8 +14,8 @@ use std::sync::mpsc::channel;
 use std::time::{Duration, Instant};
 
 use tandem_client::{
-    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, GoneReason, MonoTime, PlanStatus, PlannerDown,
-    RequestId, ServerEndpoint, StopReason,
+    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, MonoTime, PlanStatus, PlannerGone, RequestId,
+    ServerEndpoint, StopReason,
 };
 
 const CHILD_ENV: &str = "TANDEM_CHILD_SERVICE";
@@ -25,7 +25,9 @@ const CHILD_SIGNAL_ENV: &str = "TANDEM_CHILD_SIGNAL_SERVICE";
 #[test]
 #[ignore = "run by sigterm_shuts_the_server_down_gracefully in a child process"]
 fn child_signal_server_process() {
-    let Ok(name) = std::env::var(CHILD_SIGNAL_ENV) else { return };
+    let Ok(name) = std::env::var(CHILD_SIGNAL_ENV) else {
+        return;
+    };
     let server = ServerEndpoint::builder().service(&name).handle_termination_signals(true).open().unwrap();
     server.publish_heartbeat().unwrap();
     println!("\nTANDEM-CHILD-READY");
@@ -48,7 +50,9 @@ fn child_signal_server_process() {
 #[test]
 #[ignore = "run by kill_9_client_mid_request_is_cleaned_up in a child process"]
 fn child_client_process() {
-    let Ok(name) = std::env::var(CHILD_CLIENT_ENV) else { return };
+    let Ok(name) = std::env::var(CHILD_CLIENT_ENV) else {
+        return;
+    };
     let mut client = Client::builder().service(&name).open().unwrap();
     client.submit(&event_in(60_000)).unwrap();
     println!("\nTANDEM-CHILD-READY");
@@ -58,7 +62,9 @@ fn child_client_process() {
 #[test]
 #[ignore = "run by kill_9_server_is_noticed_and_a_restart_serves_the_old_client in a child process"]
 fn child_server_process() {
-    let Ok(name) = std::env::var(CHILD_ENV) else { return };
+    let Ok(name) = std::env::var(CHILD_ENV) else {
+        return;
+    };
     let server = ServerEndpoint::builder().service(&name).handle_termination_signals(false).open().unwrap();
     server.publish_heartbeat().unwrap();
     println!("\nTANDEM-CHILD-READY");
@@ -154,11 +160,11 @@ fn kill_9_server_is_noticed_and_a_restart_serves_the_old_client() {
 
     // The heartbeat watcher reports the dead planner.
     let why = dead_rx.recv().unwrap();
-    assert!(matches!(why, PlannerDown::HeartbeatLost { .. }), "{why:?}");
+    assert!(matches!(why, PlannerGone::HeartbeatLost { .. }), "{why:?}");
     std::thread::sleep(Duration::from_millis(350));
     assert!(matches!(
         client.plan(&event_in(1_000)),
-        Err(ClientError::ServiceGone { reason: GoneReason::HeartbeatLost { .. }, .. })
+        Err(ClientError::ServiceGone { reason: PlannerGone::HeartbeatLost { .. }, .. })
     ));
 
     // A restarted server cleans up the dead one and serves the client that stayed open.
@@ -291,7 +297,7 @@ fn sigterm_shuts_the_server_down_gracefully() {
     // It said goodbye: the client knows at once, without waiting for a heartbeat timeout.
     assert!(matches!(
         client.plan(&event_in(1_000)),
-        Err(ClientError::ServiceGone { reason: GoneReason::ShutDown, .. })
+        Err(ClientError::ServiceGone { reason: PlannerGone::ShutDown, .. })
     ));
 }
 

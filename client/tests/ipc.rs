@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use tandem_client::transport::{DEFAULT_HEARTBEAT_TIMEOUT, Ipc};
 use tandem_client::{
-    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, DeviationRequest, ErrorReason,
-    GoneReason, IncomingRequest, MonoTime, PlanResponse, PlanStats, PlanStatus, PlanVerdict, Planner,
-    PlannerDown, RequestId, ServerEndpoint, StopReason,
+    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, DeviationRequest, ErrorReason, IncomingRequest,
+    MonoTime, PlanResponse, PlanStats, PlanStatus, PlanVerdict, Planner, PlannerGone, RequestId, ServerEndpoint,
+    StopReason,
 };
 
 fn unique_name(test: &str) -> String {
@@ -117,7 +117,7 @@ impl Drop for TestServer {
 }
 
 fn echo_plan(event: &DeviationEvent) -> BackupPlan {
-    let path = event.human_path();
+    let path = event.deviation().path().to_pairs();
     let mut s = 0.0;
     let mut waypoints = vec![(0.0, event.theta0())];
     for pair in path.windows(2) {
@@ -131,7 +131,13 @@ fn echo_plan(event: &DeviationEvent) -> BackupPlan {
         robot_path: path.iter().map(|&p| robot(p)).collect(),
         waypoints,
         theta_at_vertices: vec![event.theta0(); path.len()],
-        stats: PlanStats { time_ms: 0.5, inference_ms: 0.2, iterations: 3, collision_checks: 30, ..PlanStats::default() },
+        stats: PlanStats {
+            time_ms: 0.5,
+            inference_ms: 0.2,
+            iterations: 3,
+            collision_checks: 30,
+            ..PlanStats::default()
+        },
         reason: None,
     }
 }
@@ -195,7 +201,9 @@ fn rejection_is_a_typed_error_with_its_reason() {
     let _server = TestServer::start(&name, Behaviour::Reject);
     let mut client = Client::builder().service(&name).open().unwrap();
     match client.plan(&event_in(5_000)) {
-        Err(ClientError::Rejected { reason, .. }) => assert_eq!(reason, Some(ErrorReason::Unsupported)),
+        Err(ClientError::Rejected { reason, .. }) => {
+            assert_eq!(reason, Some(ErrorReason::Unsupported))
+        }
         other => panic!("expected Rejected, got {other:?}"),
     }
 }
@@ -255,7 +263,7 @@ fn monitor_fires_when_the_server_endpoint_is_dropped_mid_request() {
     // The client learns at once (goodbye event / disconnect), not at the deadline.
     match client.wait_for(id) {
         Err(ClientError::ServiceGone { reason, .. }) => {
-            assert!(matches!(reason, GoneReason::ShutDown | GoneReason::Disconnected), "{reason:?}");
+            assert!(matches!(reason, PlannerGone::ShutDown | PlannerGone::Disconnected), "{reason:?}");
         }
         other => panic!("expected ServiceGone, got {other:?}"),
     }
@@ -290,14 +298,14 @@ fn heartbeat_loss_is_reported_before_any_deviation() {
     assert_eq!(monitor.planner_alive(), Some(true));
     server.stop_heartbeat();
     let why = dead_rx.recv().unwrap();
-    assert!(matches!(why, PlannerDown::HeartbeatLost { silent_for } if silent_for >= Duration::from_millis(200)));
+    assert!(matches!(why, PlannerGone::HeartbeatLost { silent_for } if silent_for >= Duration::from_millis(200)));
     assert_eq!(monitor.planner_alive(), Some(false));
     // A client also refuses to rely on a silent planner.
     let mut client = Client::builder().service(&name).heartbeat_timeout(Duration::from_millis(200)).open().unwrap();
     std::thread::sleep(Duration::from_millis(250));
     assert!(matches!(
         client.plan(&event_in(1_000)),
-        Err(ClientError::ServiceGone { reason: GoneReason::HeartbeatLost { .. }, .. })
+        Err(ClientError::ServiceGone { reason: PlannerGone::HeartbeatLost { .. }, .. })
     ));
     drop(monitor);
     server.join();
@@ -316,12 +324,12 @@ fn graceful_shutdown_and_a_missing_planner_are_reported() {
         .start()
         .unwrap();
     // Never there.
-    assert!(matches!(dead_rx.recv().unwrap(), PlannerDown::NeverSeen { .. }));
+    assert!(matches!(dead_rx.recv().unwrap(), PlannerGone::NeverSeen { .. }));
     // Comes up, then shuts down gracefully: reported without waiting for the timeout.
     let server = TestServer::start(&name, Behaviour::Echo);
     wait_until("the monitor sees the planner", || monitor.planner_alive() == Some(true));
     server.join();
-    assert_eq!(dead_rx.recv().unwrap(), PlannerDown::ShutDown);
+    assert_eq!(dead_rx.recv().unwrap(), PlannerGone::ShutDown);
 }
 
 #[test]
@@ -348,6 +356,46 @@ fn only_one_server_per_planner() {
     assert!(matches!(bigger, Err(tandem_client::ServerError::IncompatibleService { .. })), "{bigger:?}");
 }
 
+/// The wake-up is targeted: answers to client A wake A's listener alone, and a bystander's
+/// listener on the same `wake/client` service sees no event — until the goodbye, which reaches
+/// every listener. No timing bound: the server answers requests in order, so when A's last
+/// answer is back, the wake-ups of all earlier answers have been sent.
+#[test]
+fn a_response_wakes_only_the_client_that_asked() {
+    use iceoryx2::prelude::*;
+    let name = unique_name("targeted");
+    let server = TestServer::start(&name, Behaviour::Echo);
+    let names = tandem_client::ServiceNames::new(&name).unwrap();
+
+    // Client B's listener, seen from outside: a raw listener on the clients' wake-up service.
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().unwrap();
+    let wake = node.service_builder(&names.client_wake).event().open().unwrap();
+    let bystander = wake.listener_builder().create().unwrap();
+    // And a real client B with nothing in flight.
+    let mut b = Client::builder().service(&name).open().unwrap();
+
+    let mut a = Client::builder().service(&name).open().unwrap();
+    for _ in 0..10 {
+        assert!(a.plan(&event_in(5_000)).unwrap().is_usable());
+    }
+    let mut seen = Vec::new();
+    bystander.try_wait(|e| seen.push(e.id.as_value())).unwrap();
+    assert!(seen.is_empty(), "client A's answers woke a bystander: events {seen:?}");
+    assert!(b.poll().is_none());
+    // B is served as well, and its answer does not wake the bystander either.
+    assert!(b.plan(&event_in(5_000)).unwrap().is_usable());
+    assert!(a.plan(&event_in(5_000)).unwrap().is_usable());
+    bystander.try_wait(|e| seen.push(e.id.as_value())).unwrap();
+    assert!(seen.is_empty(), "answers woke a bystander: events {seen:?}");
+    assert_eq!(server.served(), 12);
+
+    // The goodbye still reaches everyone.
+    server.join();
+    bystander.try_wait(|e| seen.push(e.id.as_value())).unwrap();
+    assert!(!seen.is_empty(), "the shutdown goodbye did not reach the bystander");
+    assert!(matches!(b.plan(&event_in(1_000)), Err(ClientError::ServiceGone { reason: PlannerGone::ShutDown, .. })));
+}
+
 /// A peer that bypasses `DeviationEvent` and writes garbage straight into shared memory.
 #[test]
 fn server_survives_garbage_and_vanishing_clients() {
@@ -360,6 +408,7 @@ fn server_survives_garbage_and_vanishing_clients() {
     let service = node
         .service_builder(&names.plan)
         .request_response::<DeviationRequest, PlanResponse>()
+        .request_user_header::<tandem_client::RequestHeader>()
         .open()
         .unwrap();
     let raw = service.client_builder().create().unwrap();

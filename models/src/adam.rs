@@ -24,12 +24,7 @@ pub struct AdamParams {
 
 impl Default for AdamParams {
     fn default() -> Self {
-        Self {
-            lr: 1e-3,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-        }
+        Self { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }
 }
 
@@ -54,13 +49,7 @@ impl InplaceOp2 for Moments {
         "adam_moments"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &mut CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<()> {
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
         let state = f32_data_mut(s1, l1, "adam")?;
         let g = f32_data(s2, l2, "adam")?;
         if state.len() != 2 * g.len() {
@@ -88,13 +77,7 @@ impl InplaceOp2 for Apply {
         "adam_apply"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &mut CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<()> {
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
         let theta = f32_data_mut(s1, l1, "adam")?;
         let state = f32_data(s2, l2, "adam")?;
         if state.len() != 2 * theta.len() {
@@ -115,12 +98,7 @@ impl Adam {
             .iter()
             .map(|v| Tensor::zeros((2, v.elem_count()), v.dtype(), v.device()))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self {
-            vars,
-            state,
-            params,
-            t: 0,
-        })
+        Ok(Self { vars, state, params, t: 0 })
     }
 
     /// One update from the gradients in `grads`; variables without a gradient are skipped.
@@ -129,16 +107,8 @@ impl Adam {
         let p = self.params;
         let c1 = 1.0 - p.beta1.powi(self.t);
         let c2 = 1.0 - p.beta2.powi(self.t);
-        let moments = Moments {
-            beta1: p.beta1 as f32,
-            beta2: p.beta2 as f32,
-        };
-        let apply = Apply {
-            lr: p.lr as f32,
-            c1: c1 as f32,
-            c2: c2 as f32,
-            eps: p.eps as f32,
-        };
+        let moments = Moments { beta1: p.beta1 as f32, beta2: p.beta2 as f32 };
+        let apply = Apply { lr: p.lr as f32, c1: c1 as f32, c2: c2 as f32, eps: p.eps as f32 };
         for (var, state) in self.vars.iter().zip(&self.state) {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;

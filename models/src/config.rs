@@ -82,11 +82,7 @@ impl GuidanceNetConfig {
         }
         let shrink = 2 * (self.kernel - 1);
         if self.image_side < shrink + self.pool {
-            return Err(ConfigError::ImageTooSmall {
-                side: self.image_side,
-                kernel: self.kernel,
-                pool: self.pool,
-            });
+            return Err(ConfigError::ImageTooSmall { side: self.image_side, kernel: self.kernel, pool: self.pool });
         }
         Ok(())
     }
@@ -230,9 +226,7 @@ pub enum ConventionsError {
         value: f64,
     },
     /// The image side disagrees with the network's.
-    #[error(
-        "input conventions: image_side_px {conventions} differs from the network's image_side {network}"
-    )]
+    #[error("input conventions: image_side_px {conventions} differs from the network's image_side {network}")]
     SideMismatch {
         /// Side in the conventions.
         conventions: usize,
@@ -255,10 +249,7 @@ impl InputConventions {
             }
         }
         if self.image_side_px != net.image_side {
-            return Err(ConventionsError::SideMismatch {
-                conventions: self.image_side_px,
-                network: net.image_side,
-            });
+            return Err(ConventionsError::SideMismatch { conventions: self.image_side_px, network: net.image_side });
         }
         Ok(())
     }
@@ -283,13 +274,7 @@ mod tests {
 
     #[test]
     fn rejects_tiny_image() {
-        let c = GuidanceNetConfig {
-            image_side: 7,
-            ..Default::default()
-        };
-        assert!(matches!(
-            c.validate(),
-            Err(ConfigError::ImageTooSmall { .. })
-        ));
+        let c = GuidanceNetConfig { image_side: 7, ..Default::default() };
+        assert!(matches!(c.validate(), Err(ConfigError::ImageTooSmall { .. })));
     }
 }

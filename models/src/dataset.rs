@@ -45,12 +45,7 @@ pub struct Sample {
 impl Sample {
     /// Builds a sample from a world-frame query and its labels (SPEC §9), converting the
     /// path to the egocentric frame (metres).
-    pub fn from_world(
-        image: Vec<u8>,
-        theta0: f64,
-        world_path: &[[f64; 2]],
-        labels: &[f64],
-    ) -> Self {
+    pub fn from_world(image: Vec<u8>, theta0: f64, world_path: &[[f64; 2]], labels: &[f64]) -> Self {
         let (s, c) = theta0.sin_cos();
         let origin = world_path.first().copied().unwrap_or([0.0, 0.0]);
         let path = world_path
@@ -60,13 +55,7 @@ impl Sample {
                 [(c * dx + s * dy) as f32, (-s * dx + c * dy) as f32]
             })
             .collect();
-        Self {
-            image,
-            theta0: theta0 as f32,
-            path,
-            labels: labels.iter().map(|&l| l as f32).collect(),
-            map_index: 0,
-        }
+        Self { image, theta0: theta0 as f32, path, labels: labels.iter().map(|&l| l as f32).collect(), map_index: 0 }
     }
 
     /// The same sample, marked as cut from building `map_index` of the manifest.
@@ -77,25 +66,16 @@ impl Sample {
     /// Checks the sample against the image side and the step limit.
     pub fn validate(&self, side: usize, max_steps: usize) -> Result<(), SampleError> {
         if self.image.len() != side * side {
-            return Err(SampleError::ImageSize {
-                found: self.image.len(),
-                expected: side * side,
-            });
+            return Err(SampleError::ImageSize { found: self.image.len(), expected: side * side });
         }
         if self.path.is_empty() {
             return Err(SampleError::EmptyPath);
         }
         if self.path.len() > max_steps {
-            return Err(SampleError::TooLong {
-                len: self.path.len(),
-                max: max_steps,
-            });
+            return Err(SampleError::TooLong { len: self.path.len(), max: max_steps });
         }
         if self.labels.len() != self.path.len() {
-            return Err(SampleError::LabelCount {
-                labels: self.labels.len(),
-                vertices: self.path.len(),
-            });
+            return Err(SampleError::LabelCount { labels: self.labels.len(), vertices: self.path.len() });
         }
         let finite = self.theta0.is_finite()
             && self.path.iter().flatten().all(|v| v.is_finite())
@@ -297,10 +277,7 @@ pub struct ShardWriter {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
-    move |source| DatasetError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| DatasetError::Io { path: path.to_path_buf(), source }
 }
 
 impl ShardWriter {
@@ -340,13 +317,11 @@ impl ShardWriter {
     /// Checks a sample against the dataset's image side and step limit, then queues it.
     fn add_pending(&mut self, sample: Sample) -> Result<(), DatasetError> {
         let side = self.info.input_conventions.image_side_px;
-        sample
-            .validate(side, self.info.max_steps)
-            .map_err(|source| DatasetError::Sample {
-                path: self.dir.clone(),
-                index: self.written + self.pending.len(),
-                source,
-            })?;
+        sample.validate(side, self.info.max_steps).map_err(|source| DatasetError::Sample {
+            path: self.dir.clone(),
+            index: self.written + self.pending.len(),
+            source,
+        })?;
         self.pending.push(sample);
         Ok(())
     }
@@ -384,35 +359,15 @@ impl ShardWriter {
         }
         let paths: Vec<u8> = paths.iter().flat_map(|v| v.to_le_bytes()).collect();
         let labels: Vec<u8> = labels.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let ser = |e: safetensors::SafeTensorError| DatasetError::Serialise {
-            path: path.clone(),
-            reason: e.to_string(),
-        };
+        let ser =
+            |e: safetensors::SafeTensorError| DatasetError::Serialise { path: path.clone(), reason: e.to_string() };
         let views = vec![
-            (
-                "images",
-                TensorView::new(Dtype::U8, vec![n, side, side], &images).map_err(ser)?,
-            ),
-            (
-                "theta0",
-                TensorView::new(Dtype::F32, vec![n], &theta0).map_err(ser)?,
-            ),
-            (
-                "path_len",
-                TensorView::new(Dtype::U32, vec![n], &lens).map_err(ser)?,
-            ),
-            (
-                "paths",
-                TensorView::new(Dtype::F32, vec![n, m, 2], &paths).map_err(ser)?,
-            ),
-            (
-                "labels",
-                TensorView::new(Dtype::F32, vec![n, m], &labels).map_err(ser)?,
-            ),
-            (
-                "map_index",
-                TensorView::new(Dtype::U32, vec![n], &map_index).map_err(ser)?,
-            ),
+            ("images", TensorView::new(Dtype::U8, vec![n, side, side], &images).map_err(ser)?),
+            ("theta0", TensorView::new(Dtype::F32, vec![n], &theta0).map_err(ser)?),
+            ("path_len", TensorView::new(Dtype::U32, vec![n], &lens).map_err(ser)?),
+            ("paths", TensorView::new(Dtype::F32, vec![n, m, 2], &paths).map_err(ser)?),
+            ("labels", TensorView::new(Dtype::F32, vec![n, m], &labels).map_err(ser)?),
+            ("map_index", TensorView::new(Dtype::U32, vec![n], &map_index).map_err(ser)?),
         ];
         let buf = safetensors::serialize(views, None).map_err(ser)?;
         std::fs::write(&path, buf).map_err(io(&path))?;
@@ -440,11 +395,8 @@ impl ShardWriter {
             command: info.command,
         };
         let path = self.dir.join(MANIFEST_FILE);
-        let json =
-            serde_json::to_string_pretty(&manifest).map_err(|e| DatasetError::Serialise {
-                path: path.clone(),
-                reason: e.to_string(),
-            })?;
+        let json = serde_json::to_string_pretty(&manifest)
+            .map_err(|e| DatasetError::Serialise { path: path.clone(), reason: e.to_string() })?;
         std::fs::write(&path, json).map_err(io(&path))?;
         Ok(manifest)
     }
@@ -455,15 +407,9 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, DatasetError> {
     let path = dir.join(MANIFEST_FILE);
     let bytes = std::fs::read(&path).map_err(io(&path))?;
     let manifest: Manifest =
-        serde_json::from_slice(&bytes).map_err(|source| DatasetError::Manifest {
-            path: path.clone(),
-            source,
-        })?;
+        serde_json::from_slice(&bytes).map_err(|source| DatasetError::Manifest { path: path.clone(), source })?;
     if manifest.format != DATASET_FORMAT {
-        return Err(DatasetError::Format {
-            path,
-            found: manifest.format,
-        });
+        return Err(DatasetError::Format { path, found: manifest.format });
     }
     Ok(manifest)
 }
@@ -509,11 +455,7 @@ pub fn read_datasets(dirs: &[PathBuf]) -> Result<(Vec<Manifest>, Vec<Sample>), D
                 None
             };
             if let Some(what) = what {
-                return Err(DatasetError::Mismatch {
-                    path: dir.clone(),
-                    other: first_dir.clone(),
-                    what,
-                });
+                return Err(DatasetError::Mismatch { path: dir.clone(), other: first_dir.clone(), what });
             }
         }
         for shard in &m.shards {
@@ -536,11 +478,7 @@ pub fn read_datasets(dirs: &[PathBuf]) -> Result<(Vec<Manifest>, Vec<Sample>), D
     for (_, path, expected) in &files {
         let got = read_shard(path, manifest)?;
         if got.len() != *expected {
-            return Err(DatasetError::Count {
-                path: path.clone(),
-                expected: *expected,
-                found: got.len(),
-            });
+            return Err(DatasetError::Count { path: path.clone(), expected: *expected, found: got.len() });
         }
         samples.extend(got);
     }
@@ -554,47 +492,29 @@ fn tensor<'a>(
     dtype: Dtype,
     shape: &[usize],
 ) -> Result<&'a [u8], DatasetError> {
-    let bad = |problem: String| DatasetError::Tensor {
-        path: path.to_path_buf(),
-        name,
-        problem,
-    };
+    let bad = |problem: String| DatasetError::Tensor { path: path.to_path_buf(), name, problem };
     let view = st.tensor(name).map_err(|_| bad("missing".to_string()))?;
     if view.dtype() != dtype || view.shape() != shape {
-        return Err(bad(format!(
-            "is {:?} {:?}, expected {dtype:?} {shape:?}",
-            view.dtype(),
-            view.shape()
-        )));
+        return Err(bad(format!("is {:?} {:?}, expected {dtype:?} {shape:?}", view.dtype(), view.shape())));
     }
     Ok(view.data())
 }
 
 fn f32s(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
+    b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
 fn u32s(b: &[u8]) -> Vec<u32> {
-    b.chunks_exact(4)
-        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
+    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
 fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|source| DatasetError::Corrupt {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|source| DatasetError::Corrupt { path: path.to_path_buf(), source })?;
     let n = st
         .tensor("theta0")
-        .map_err(|_| DatasetError::Tensor {
-            path: path.to_path_buf(),
-            name: "theta0",
-            problem: "missing".into(),
-        })?
+        .map_err(|_| DatasetError::Tensor { path: path.to_path_buf(), name: "theta0", problem: "missing".into() })?
         .shape()
         .first()
         .copied()
@@ -612,42 +532,24 @@ fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetEr
         vec![0; n]
     };
     let mut out = Vec::with_capacity(n);
-    for (i, ((image, &th), &len)) in images
-        .chunks_exact(side * side)
-        .zip(&theta0)
-        .zip(&lens)
-        .enumerate()
-    {
+    for (i, ((image, &th), &len)) in images.chunks_exact(side * side).zip(&theta0).zip(&lens).enumerate() {
         let len = len as usize;
         if len == 0 || len > m {
-            let source = if len == 0 {
-                SampleError::EmptyPath
-            } else {
-                SampleError::TooLong { len, max: m }
-            };
-            return Err(DatasetError::Sample {
-                path: path.to_path_buf(),
-                index: i,
-                source,
-            });
+            let source = if len == 0 { SampleError::EmptyPath } else { SampleError::TooLong { len, max: m } };
+            return Err(DatasetError::Sample { path: path.to_path_buf(), index: i, source });
         }
         let sample = Sample {
             image: image.to_vec(),
             theta0: th,
-            path: paths[i * m * 2..(i * m + len) * 2]
-                .chunks_exact(2)
-                .map(|c| [c[0], c[1]])
-                .collect(),
+            path: paths[i * m * 2..(i * m + len) * 2].chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
             labels: labels[i * m..i * m + len].to_vec(),
             map_index: map_index[i],
         };
-        sample
-            .validate(side, m)
-            .map_err(|source| DatasetError::Sample {
-                path: path.to_path_buf(),
-                index: i,
-                source,
-            })?;
+        sample.validate(side, m).map_err(|source| DatasetError::Sample {
+            path: path.to_path_buf(),
+            index: i,
+            source,
+        })?;
         out.push(sample);
     }
     Ok(out)

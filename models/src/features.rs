@@ -56,10 +56,7 @@ pub fn egocentric_image(
 
 /// Quantises an image to the dataset's u8 storage (0 free … 255 blocked).
 pub fn image_to_u8(image: &[f32]) -> Vec<u8> {
-    image
-        .iter()
-        .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-        .collect()
+    image.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect()
 }
 
 /// Inverse of [`image_to_u8`]: the values the network saw during training.
@@ -79,10 +76,7 @@ pub fn encode_path(path: &[[f64; 2]], theta0: f64, conv: &InputConventions) -> V
         .map(|p| {
             let dx = p[0] - origin[0];
             let dy = p[1] - origin[1];
-            [
-                ((c * dx + s * dy) * scale) as f32,
-                ((-s * dx + c * dy) * scale) as f32,
-            ]
+            [((c * dx + s * dy) * scale) as f32, ((-s * dx + c * dy) * scale) as f32]
         })
         .collect()
 }

@@ -13,8 +13,7 @@
 use crate::config::{GuidanceNetConfig, InputConventions, STEP_INPUTS, STEP_OUTPUTS};
 use crate::features::{decode_angles, encode_path, encode_theta0};
 use crate::model_dir::{
-    InputError, ModelCard, ModelError, NamedWeights, load_card, load_weights, parse_card,
-    parse_weights,
+    InputError, ModelCard, ModelError, NamedWeights, load_card, load_weights, parse_card, parse_weights,
 };
 use crate::net::GuidanceNet;
 use crate::ops::{Im2Col, with_f32};
@@ -55,9 +54,9 @@ pub struct GuidanceModel {
 }
 
 fn get<'a>(w: &'a NamedWeights, name: &str) -> Result<&'a [f32], ModelError> {
-    w.get(name).map(|(_, v)| v.as_slice()).ok_or_else(|| {
-        ModelError::Compute(candle_core::Error::Msg(format!("weight {name} missing")))
-    })
+    w.get(name)
+        .map(|(_, v)| v.as_slice())
+        .ok_or_else(|| ModelError::Compute(candle_core::Error::Msg(format!("weight {name} missing"))))
 }
 
 /// Transposes a row-major `[rows, cols]` matrix.
@@ -84,11 +83,7 @@ impl GuidanceModel {
     /// embedded in a binary); `origin` names them in errors.
     pub fn from_bytes(card: &[u8], weights: &[u8], origin: &Path) -> Result<Self, ModelError> {
         let card = parse_card(card, &origin.join(crate::model_dir::CARD_FILE))?;
-        let weights = parse_weights(
-            weights,
-            &origin.join(crate::model_dir::WEIGHTS_FILE),
-            &card.architecture,
-        )?;
+        let weights = parse_weights(weights, &origin.join(crate::model_dir::WEIGHTS_FILE), &card.architecture)?;
         Self::from_weights(card, weights)
     }
 
@@ -120,25 +115,15 @@ impl GuidanceModel {
         }
         let lstm = |suffix: &str| -> Result<FastLstm, ModelError> {
             let w = get(&weights, &format!("lstm.weight_hh_l0{suffix}"))?;
-            Ok(FastLstm {
-                w_hh_t: transpose(w, 4 * h, h),
-            })
+            Ok(FastLstm { w_hh_t: transpose(w, 4 * h, h) })
         };
         let c2 = cfg.conv2_filters;
         let k2c1 = cfg.conv1_filters * cfg.kernel * cfg.kernel;
         Ok(Self {
-            w1: Tensor::from_slice(
-                get(&weights, "conv1.weight")?,
-                (cfg.conv1_filters, cfg.kernel * cfg.kernel),
-                &dev,
-            )?,
+            w1: Tensor::from_slice(get(&weights, "conv1.weight")?, (cfg.conv1_filters, cfg.kernel * cfg.kernel), &dev)?,
             b1: get(&weights, "conv1.bias")?.to_vec(),
             w2: if cfg.uses_winograd() {
-                let w = Tensor::from_slice(
-                    get(&weights, "conv2.weight")?,
-                    (c2, cfg.conv1_filters, 3, 3),
-                    &dev,
-                )?;
+                let w = Tensor::from_slice(get(&weights, "conv2.weight")?, (c2, cfg.conv1_filters, 3, 3), &dev)?;
                 crate::winograd::transform_kernel(&w)?
             } else {
                 Tensor::from_slice(get(&weights, "conv2.weight")?, (c2, k2c1), &dev)?
@@ -185,23 +170,13 @@ impl GuidanceModel {
     /// Predicts world θ at each vertex of `path` (world frame, `path[0]` = p_h(0)), unwrapped,
     /// starting at θ0 exactly. `image` is the egocentric image built with
     /// [`crate::features::egocentric_image`] under [`Self::conventions`].
-    pub fn predict(
-        &self,
-        image: &[f32],
-        theta0: f64,
-        path: &[[f64; 2]],
-    ) -> Result<Vec<f64>, ModelError> {
+    pub fn predict(&self, image: &[f32], theta0: f64, path: &[[f64; 2]]) -> Result<Vec<f64>, ModelError> {
         let raw = self.predict_raw(image, theta0, path)?;
         Ok(decode_angles(&raw, theta0))
     }
 
     /// The network's raw outputs, (cos, sin) of θ(t) − θ0 per vertex, not normalised.
-    pub fn predict_raw(
-        &self,
-        image: &[f32],
-        theta0: f64,
-        path: &[[f64; 2]],
-    ) -> Result<Vec<[f32; 2]>, ModelError> {
+    pub fn predict_raw(&self, image: &[f32], theta0: f64, path: &[[f64; 2]]) -> Result<Vec<[f32; 2]>, ModelError> {
         self.check_input(image, theta0, path)?;
         let positions = encode_path(path, theta0, self.conventions());
         let th = encode_theta0(theta0, self.conventions());
@@ -215,10 +190,7 @@ impl GuidanceModel {
             return Err(InputError::EmptyPath);
         }
         if path.len() > cfg.max_steps {
-            return Err(InputError::TooManySteps {
-                len: path.len(),
-                max: cfg.max_steps,
-            });
+            return Err(InputError::TooManySteps { len: path.len(), max: cfg.max_steps });
         }
         if !theta0.is_finite() {
             return Err(InputError::NotFinite("theta0"));
@@ -227,11 +199,7 @@ impl GuidanceModel {
             return Err(InputError::NotFinite("a path coordinate"));
         }
         if image.len() != cfg.image_len() {
-            return Err(InputError::ImageSize {
-                found: image.len(),
-                expected: cfg.image_len(),
-                side: cfg.image_side,
-            });
+            return Err(InputError::ImageSize { found: image.len(), expected: cfg.image_len(), side: cfg.image_side });
         }
         if image.iter().any(|v| !v.is_finite()) {
             return Err(InputError::NotFinite("an image pixel"));
@@ -244,12 +212,9 @@ impl GuidanceModel {
     pub fn image_features(&self, image: &[f32]) -> Result<Vec<f32>, ModelError> {
         if image.len() != self.config().image_len() {
             let cfg = self.config();
-            return Err(InputError::ImageSize {
-                found: image.len(),
-                expected: cfg.image_len(),
-                side: cfg.image_side,
-            }
-            .into());
+            return Err(
+                InputError::ImageSize { found: image.len(), expected: cfg.image_len(), side: cfg.image_side }.into()
+            );
         }
         Ok(self.features(image)?)
     }
@@ -267,14 +232,7 @@ impl GuidanceModel {
             img.extend_from_slice(&image[(off + y) * side + off..][..crop]);
         }
         let mut cols1 = vec![0f32; k * k * plane];
-        Im2Col {
-            c: 1,
-            b: 1,
-            h: crop,
-            w: crop,
-            k,
-        }
-        .run(&img, &mut cols1);
+        Im2Col { c: 1, b: 1, h: crop, w: crop, k }.run(&img, &mut cols1);
         let cols1 = Tensor::from_vec(cols1, (k * k, plane), &Device::Cpu)?;
         let y1t = self.w1.matmul(&cols1)?;
         let mut y1 = Vec::with_capacity(c1 * plane);
@@ -297,13 +255,7 @@ impl GuidanceModel {
             y2
         } else {
             // conv2 as one gemm over im2col.
-            let im2col = Im2Col {
-                c: c1,
-                b: 1,
-                h: h1,
-                w: h1,
-                k,
-            };
+            let im2col = Im2Col { c: c1, b: 1, h: h1, w: h1, k };
             let mut cols = vec![0f32; c1 * k * k * r * r];
             im2col.run(&y1, &mut cols);
             let cols = Tensor::from_vec(cols, (c1 * k * k, r * r), &Device::Cpu)?;
@@ -322,12 +274,7 @@ impl GuidanceModel {
     }
 
     /// Bi-LSTM and head over the encoded positions.
-    fn sequence(
-        &self,
-        f: &[f32],
-        th: [f32; 2],
-        positions: &[[f32; 2]],
-    ) -> Result<Vec<[f32; 2]>, candle_core::Error> {
+    fn sequence(&self, f: &[f32], th: [f32; 2], positions: &[[f32; 2]]) -> Result<Vec<[f32; 2]>, candle_core::Error> {
         let h = self.config().lstm_hidden;
         let g4 = 4 * h;
         // Image share of the input projection, once for all steps and both directions.

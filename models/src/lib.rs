@@ -25,9 +25,7 @@ pub mod train;
 pub mod winograd;
 
 pub use config::{GuidanceNetConfig, InputConventions};
-pub use dataset::{
-    DatasetError, DatasetInfo, Manifest, Sample, ShardWriter, read_dataset, read_datasets,
-};
+pub use dataset::{DatasetError, DatasetInfo, Manifest, Sample, ShardWriter, read_dataset, read_datasets};
 pub use features::{decode_angles, egocentric_image, encode_path};
 pub use infer::GuidanceModel;
 pub use model_dir::{InputError, ModelCard, ModelError, SaveError};

@@ -192,53 +192,30 @@ pub fn save_model_dir(
     card: &ModelCard,
     weights: &[(String, Vec<usize>, Vec<f32>)],
 ) -> Result<(), SaveError> {
-    std::fs::create_dir_all(dir).map_err(|source| SaveError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(|source| SaveError::Io { path: dir.to_path_buf(), source })?;
     let wpath = dir.join(WEIGHTS_FILE);
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
-        .iter()
-        .map(|(n, s, v)| (n.clone(), s.clone(), f32_bytes(v)))
-        .collect();
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
+        weights.iter().map(|(n, s, v)| (n.clone(), s.clone(), f32_bytes(v))).collect();
     let views = bytes
         .iter()
         .map(|(n, s, b)| TensorView::new(Dtype::F32, s.clone(), b).map(|v| (n.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| SaveError::Serialise {
-            path: wpath.clone(),
-            reason: e.to_string(),
-        })?;
-    let buf = safetensors::serialize(views, None).map_err(|e| SaveError::Serialise {
-        path: wpath.clone(),
-        reason: e.to_string(),
-    })?;
-    std::fs::write(&wpath, buf).map_err(|source| SaveError::Io {
-        path: wpath.clone(),
-        source,
-    })?;
+        .map_err(|e| SaveError::Serialise { path: wpath.clone(), reason: e.to_string() })?;
+    let buf = safetensors::serialize(views, None)
+        .map_err(|e| SaveError::Serialise { path: wpath.clone(), reason: e.to_string() })?;
+    std::fs::write(&wpath, buf).map_err(|source| SaveError::Io { path: wpath.clone(), source })?;
     let cpath = dir.join(CARD_FILE);
-    let json = serde_json::to_string_pretty(card).map_err(|e| SaveError::Serialise {
-        path: cpath.clone(),
-        reason: e.to_string(),
-    })?;
-    std::fs::write(&cpath, json).map_err(|source| SaveError::Io {
-        path: cpath,
-        source,
-    })
+    let json = serde_json::to_string_pretty(card)
+        .map_err(|e| SaveError::Serialise { path: cpath.clone(), reason: e.to_string() })?;
+    std::fs::write(&cpath, json).map_err(|source| SaveError::Io { path: cpath, source })
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, ModelError> {
     std::fs::read(path).map_err(|source| {
         if source.kind() == std::io::ErrorKind::NotFound {
-            ModelError::MissingFile {
-                path: path.to_path_buf(),
-            }
+            ModelError::MissingFile { path: path.to_path_buf() }
         } else {
-            ModelError::Io {
-                path: path.to_path_buf(),
-                source,
-            }
+            ModelError::Io { path: path.to_path_buf(), source }
         }
     })
 }
@@ -252,25 +229,13 @@ pub fn load_card(dir: &Path) -> Result<ModelCard, ModelError> {
 /// Parses and checks the bytes of a `model.json`; `path` names them in errors.
 pub fn parse_card(bytes: &[u8], path: &Path) -> Result<ModelCard, ModelError> {
     let path = path.to_path_buf();
-    let card: ModelCard = serde_json::from_slice(bytes).map_err(|source| ModelError::Card {
-        path: path.clone(),
-        source,
-    })?;
+    let card: ModelCard =
+        serde_json::from_slice(bytes).map_err(|source| ModelError::Card { path: path.clone(), source })?;
     if card.format != CARD_FORMAT {
-        return Err(ModelError::Format {
-            path,
-            found: card.format,
-        });
+        return Err(ModelError::Format { path, found: card.format });
     }
-    card.architecture
-        .validate()
-        .map_err(|source| ModelError::Config {
-            path: path.clone(),
-            source,
-        })?;
-    card.input_conventions
-        .validate(&card.architecture)
-        .map_err(|source| ModelError::Conventions { path, source })?;
+    card.architecture.validate().map_err(|source| ModelError::Config { path: path.clone(), source })?;
+    card.input_conventions.validate(&card.architecture).map_err(|source| ModelError::Conventions { path, source })?;
     Ok(card)
 }
 
@@ -282,31 +247,19 @@ pub fn load_weights(dir: &Path, cfg: &GuidanceNetConfig) -> Result<NamedWeights,
 
 /// Parses the bytes of a `model.safetensors` and checks they hold exactly the tensors of
 /// `cfg`; `path` names them in errors.
-pub fn parse_weights(
-    bytes: &[u8],
-    path: &Path,
-    cfg: &GuidanceNetConfig,
-) -> Result<NamedWeights, ModelError> {
+pub fn parse_weights(bytes: &[u8], path: &Path, cfg: &GuidanceNetConfig) -> Result<NamedWeights, ModelError> {
     let path = path.to_path_buf();
-    let st = SafeTensors::deserialize(bytes).map_err(|source| ModelError::Corrupt {
-        path: path.clone(),
-        source,
-    })?;
+    let st = SafeTensors::deserialize(bytes).map_err(|source| ModelError::Corrupt { path: path.clone(), source })?;
     let expected = param_shapes(cfg);
     for name in st.names() {
         if !expected.iter().any(|(n, _)| n == name) {
-            return Err(ModelError::UnexpectedTensor {
-                path,
-                name: name.to_string(),
-            });
+            return Err(ModelError::UnexpectedTensor { path, name: name.to_string() });
         }
     }
     let mut out = HashMap::new();
     for (name, shape) in expected {
-        let view = st.tensor(&name).map_err(|_| ModelError::MissingTensor {
-            path: path.clone(),
-            name: name.clone(),
-        })?;
+        let view =
+            st.tensor(&name).map_err(|_| ModelError::MissingTensor { path: path.clone(), name: name.clone() })?;
         if view.dtype() != Dtype::F32 || view.shape() != shape.as_slice() {
             return Err(ModelError::TensorMismatch {
                 path,
@@ -315,11 +268,8 @@ pub fn parse_weights(
                 expected: shape,
             });
         }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let values: Vec<f32> =
+            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         out.insert(name, (shape, values));
     }
     Ok(out)

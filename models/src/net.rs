@@ -57,9 +57,7 @@ pub struct GuidanceNet {
 }
 
 fn pt<'a>(t: &'a HashMap<String, Tensor>, name: &str, shape: &[usize]) -> Result<&'a Tensor> {
-    let x = t
-        .get(name)
-        .ok_or_else(|| candle_core::Error::Msg(format!("missing tensor {name}")))?;
+    let x = t.get(name).ok_or_else(|| candle_core::Error::Msg(format!("missing tensor {name}")))?;
     if x.dims() != shape {
         candle_core::bail!("tensor {name}: shape {:?}, expected {shape:?}", x.dims());
     }
@@ -79,10 +77,7 @@ impl GuidanceNet {
 
     /// A network whose variables start from PyTorch-named tensors (e.g. loaded weights).
     /// Every tensor of [`param_shapes`] must be present with its shape.
-    pub fn from_pytorch(
-        cfg: &GuidanceNetConfig,
-        tensors: &HashMap<String, Tensor>,
-    ) -> Result<Self> {
+    pub fn from_pytorch(cfg: &GuidanceNetConfig, tensors: &HashMap<String, Tensor>) -> Result<Self> {
         cfg.validate().map_err(candle_core::Error::wrap)?;
         let shapes: HashMap<String, Vec<usize>> = param_shapes(cfg).into_iter().collect();
         let get = |name: &str| -> Result<&Tensor> {
@@ -99,20 +94,8 @@ impl GuidanceNet {
         for name in ["conv1.weight", "conv1.bias", "conv2.weight", "conv2.bias"] {
             push(name, get(name)?.clone())?;
         }
-        push(
-            "lstm.feature_proj",
-            Tensor::cat(&[wf.narrow(1, 0, fl)?, wr.narrow(1, 0, fl)?], 0)?.t()?,
-        )?;
-        push(
-            "lstm.step_proj",
-            Tensor::cat(
-                &[
-                    wf.narrow(1, fl, STEP_INPUTS)?,
-                    wr.narrow(1, fl, STEP_INPUTS)?,
-                ],
-                0,
-            )?,
-        )?;
+        push("lstm.feature_proj", Tensor::cat(&[wf.narrow(1, 0, fl)?, wr.narrow(1, 0, fl)?], 0)?.t()?)?;
+        push("lstm.step_proj", Tensor::cat(&[wf.narrow(1, fl, STEP_INPUTS)?, wr.narrow(1, fl, STEP_INPUTS)?], 0)?)?;
         for suffix in ["", "_reverse"] {
             for part in ["weight_hh_l0", "bias_ih_l0", "bias_hh_l0"] {
                 let name = format!("lstm.{part}{suffix}");
@@ -121,10 +104,7 @@ impl GuidanceNet {
         }
         push("head.weight", get("head.weight")?.clone())?;
         push("head.bias", get("head.bias")?.clone())?;
-        Ok(Self {
-            cfg: cfg.clone(),
-            vars,
-        })
+        Ok(Self { cfg: cfg.clone(), vars })
     }
 
     /// The current weights under PyTorch's names and shapes, in [`param_shapes`] order.
@@ -169,60 +149,28 @@ impl GuidanceNet {
     }
 
     fn var(&self, i: usize) -> Result<&Var> {
-        self.vars
-            .get(i)
-            .map(|(_, v)| v)
-            .ok_or_else(|| candle_core::Error::Msg(format!("variable {i} missing")))
+        self.vars.get(i).map(|(_, v)| v).ok_or_else(|| candle_core::Error::Msg(format!("variable {i} missing")))
     }
 
     /// Image features f: `[B, F]`, channel-major (PyTorch's flatten of `[B, C, H, W]`).
     pub fn features(&self, batch: &Batch) -> Result<Tensor> {
         let c = &self.cfg;
         let (c1, c2, k) = (c.conv1_filters, c.conv2_filters, c.kernel);
-        let (h1, r, ps, b) = (
-            c.conv1_side(),
-            c.pooled_region_side(),
-            c.pooled_side(),
-            batch.b,
-        );
+        let (h1, r, ps, b) = (c.conv1_side(), c.pooled_region_side(), c.pooled_side(), batch.b);
         let w1 = self.var(ix::CONV1_W)?.reshape((c1, k * k))?;
-        let y1 = w1.apply_op2(
-            self.var(ix::CONV1_B)?,
-            Conv1 {
-                cols: batch.cols1.clone(),
-            },
-        )?;
+        let y1 = w1.apply_op2(self.var(ix::CONV1_B)?, Conv1 { cols: batch.cols1.clone() })?;
         let pooled = if c.uses_winograd() {
             let u = winograd::transform_kernel(self.var(ix::CONV2_W)?)?;
             let op = winograd::Conv2Pool::new(winograd::WinogradShape { c: c1, b, r }, c2, c.pool);
             y1.apply_op2(&u, op)?
         } else {
-            let cols2 = y1.apply_op1(Im2Col {
-                c: c1,
-                b,
-                h: h1,
-                w: h1,
-                k,
-            })?;
-            let y2 = self
-                .var(ix::CONV2_W)?
-                .reshape((c2, c1 * k * k))?
-                .matmul(&cols2)?;
-            y2.apply_op1(MaxPool {
-                n: c2 * b,
-                h: r,
-                w: r,
-                p: c.pool,
-            })?
+            let cols2 = y1.apply_op1(Im2Col { c: c1, b, h: h1, w: h1, k })?;
+            let y2 = self.var(ix::CONV2_W)?.reshape((c2, c1 * k * k))?.matmul(&cols2)?;
+            y2.apply_op1(MaxPool { n: c2 * b, h: r, w: r, p: c.pool })?
         };
-        let pooled = pooled
-            .reshape((c2, b, ps * ps))?
-            .broadcast_add(&self.var(ix::CONV2_B)?.reshape((c2, 1, 1))?)?
-            .relu()?;
-        pooled
-            .transpose(0, 1)?
-            .contiguous()?
-            .reshape((b, c2 * ps * ps))
+        let pooled =
+            pooled.reshape((c2, b, ps * ps))?.broadcast_add(&self.var(ix::CONV2_B)?.reshape((c2, 1, 1))?)?.relu()?;
+        pooled.transpose(0, 1)?.contiguous()?.reshape((b, c2 * ps * ps))
     }
 
     /// Forward pass: `[T, B, 2]`, (cos, sin) of θ(t) − θ0 (not normalised).
@@ -236,25 +184,15 @@ impl GuidanceNet {
         }
         let bias = Tensor::cat(&bias, 0)?;
         let pf = f.matmul(self.var(ix::FEATURE_PROJ)?.as_tensor())?; // [B, 8H]: once per sample
-        let px = batch
-            .steps
-            .reshape((t * b, STEP_INPUTS))?
-            .matmul(&self.var(ix::STEP_PROJ)?.t()?)?
-            .reshape((t, b, 8 * hid))?;
+        let px = batch.steps.reshape((t * b, STEP_INPUTS))?.matmul(&self.var(ix::STEP_PROJ)?.t()?)?.reshape((
+            t,
+            b,
+            8 * hid,
+        ))?;
         let pre = px.broadcast_add(&(pf.broadcast_add(&bias)?).unsqueeze(0)?)?;
         let [df, dr] = ix::DIR;
-        let hs_f = run_direction(
-            &pre.narrow(2, 0, 4 * hid)?.contiguous()?,
-            self.var(df)?,
-            hid,
-            false,
-        )?;
-        let hs_r = run_direction(
-            &pre.narrow(2, 4 * hid, 4 * hid)?.contiguous()?,
-            self.var(dr)?,
-            hid,
-            true,
-        )?;
+        let hs_f = run_direction(&pre.narrow(2, 0, 4 * hid)?.contiguous()?, self.var(df)?, hid, false)?;
+        let hs_r = run_direction(&pre.narrow(2, 4 * hid, 4 * hid)?.contiguous()?, self.var(dr)?, hid, true)?;
         let h = Tensor::cat(&[Tensor::stack(&hs_f, 0)?, Tensor::stack(&hs_r, 0)?], 2)?;
         let out = h
             .reshape((t * b, 2 * hid))?
@@ -296,7 +234,5 @@ fn run_direction(pre: &Tensor, w_hh: &Var, hid: usize, reverse: bool) -> Result<
         out[t] = Some(h.clone());
         state = Some((h, c));
     }
-    out.into_iter()
-        .map(|h| h.ok_or_else(|| candle_core::Error::Msg("lstm: missing step".into())))
-        .collect()
+    out.into_iter().map(|h| h.ok_or_else(|| candle_core::Error::Msg("lstm: missing step".into()))).collect()
 }

@@ -13,44 +13,27 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Error, Layout, Result, Shape, Tensor};
 
-pub(crate) fn f32_data<'a>(
-    storage: &'a CpuStorage,
-    layout: &Layout,
-    op: &str,
-) -> Result<&'a [f32]> {
+pub(crate) fn f32_data<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(Error::Msg(format!("{op}: expects f32")));
     };
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
-    data.get(start..end)
-        .ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
+    let (start, end) =
+        layout.contiguous_offsets().ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
+    data.get(start..end).ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
 }
 
 /// [`f32_data`] for writing in place (custom in-place ops such as Adam's).
-pub(crate) fn f32_data_mut<'a>(
-    storage: &'a mut CpuStorage,
-    layout: &Layout,
-    op: &str,
-) -> Result<&'a mut [f32]> {
+pub(crate) fn f32_data_mut<'a>(storage: &'a mut CpuStorage, layout: &Layout, op: &str) -> Result<&'a mut [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(Error::Msg(format!("{op}: expects f32")));
     };
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
-    data.get_mut(start..end)
-        .ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
+    let (start, end) =
+        layout.contiguous_offsets().ok_or_else(|| Error::Msg(format!("{op}: expects a contiguous input")))?;
+    data.get_mut(start..end).ok_or_else(|| Error::Msg(format!("{op}: layout out of bounds")))
 }
 
 /// [`f32_data`] that must hold exactly `len` values.
-pub(crate) fn f32_data_len<'a>(
-    storage: &'a CpuStorage,
-    layout: &Layout,
-    op: &str,
-    len: usize,
-) -> Result<&'a [f32]> {
+pub(crate) fn f32_data_len<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str, len: usize) -> Result<&'a [f32]> {
     let data = f32_data(storage, layout, op)?;
     check_len(data, len, op)?;
     Ok(data)
@@ -60,10 +43,7 @@ fn check_len(data: &[f32], expected: usize, op: &str) -> Result<()> {
     if data.len() == expected {
         Ok(())
     } else {
-        Err(Error::Msg(format!(
-            "{op}: expected {expected} elements, got {}",
-            data.len()
-        )))
+        Err(Error::Msg(format!("{op}: expected {expected} elements, got {}", data.len())))
     }
 }
 
@@ -131,10 +111,7 @@ impl CustomOp1 for Im2Col {
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        let g = grad_res
-            .contiguous()?
-            .apply_op1_no_bwd(&Col2Im(*self))?
-            .reshape(arg.shape())?;
+        let g = grad_res.contiguous()?.apply_op1_no_bwd(&Col2Im(*self))?.reshape(arg.shape())?;
         Ok(Some(g))
     }
 }
@@ -222,10 +199,7 @@ impl MaxPool {
 
     fn check(&self) -> Result<()> {
         if self.p == 0 || !self.h.is_multiple_of(self.p) || !self.w.is_multiple_of(self.p) {
-            return Err(Error::Msg(format!(
-                "max_pool: {}×{} is not a multiple of {}",
-                self.h, self.w, self.p
-            )));
+            return Err(Error::Msg(format!("max_pool: {}×{} is not a multiple of {}", self.h, self.w, self.p)));
         }
         Ok(())
     }
@@ -264,13 +238,7 @@ impl CustomOp2 for MaxPoolBackward {
         "max_pool_backward"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let p = self.0;
         p.check()?;
         let input = f32_data(s1, l1, "max_pool_backward")?;
@@ -295,14 +263,11 @@ impl CustomOp2 for MaxPoolBackward {
 /// Runs `f` on a contiguous f32 CPU tensor's values without copying them out.
 pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let (storage, layout) = t.storage_and_layout();
-    let (a, b) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| Error::Msg("expected a contiguous tensor".into()))?;
+    let (a, b) = layout.contiguous_offsets().ok_or_else(|| Error::Msg("expected a contiguous tensor".into()))?;
     match &*storage {
-        candle_core::Storage::Cpu(CpuStorage::F32(v)) => v
-            .get(a..b)
-            .map(f)
-            .ok_or_else(|| Error::Msg("tensor layout out of bounds".into())),
+        candle_core::Storage::Cpu(CpuStorage::F32(v)) => {
+            v.get(a..b).map(f).ok_or_else(|| Error::Msg("tensor layout out of bounds".into()))
+        }
         _ => Err(Error::Msg("expected an f32 CPU tensor".into())),
     }
 }
@@ -323,13 +288,7 @@ impl CustomOp2 for Conv1 {
         "conv1_bias_relu"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let (k, n) = self.cols.dims2()?;
         let w = f32_data(s1, l1, "conv1")?;
         let b = f32_data(s2, l2, "conv1")?;
@@ -345,22 +304,11 @@ impl CustomOp2 for Conv1 {
         Ok((CpuStorage::F32(out), Shape::from((o, n))))
     }
 
-    fn bwd(
-        &self,
-        _w: &Tensor,
-        _b: &Tensor,
-        res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, _w: &Tensor, _b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (o, n) = res.dims2()?;
         let grad = grad.contiguous()?;
         let masked = with_f32(res, |r| {
-            with_f32(&grad, |g| {
-                r.iter()
-                    .zip(g)
-                    .map(|(r, g)| if *r > 0.0 { *g } else { 0.0 })
-                    .collect::<Vec<f32>>()
-            })
+            with_f32(&grad, |g| r.iter().zip(g).map(|(r, g)| if *r > 0.0 { *g } else { 0.0 }).collect::<Vec<f32>>())
         })??;
         let db: Vec<f32> = masked.chunks_exact(n).map(|row| row.iter().sum()).collect();
         let gm = Tensor::from_vec(masked, (o, n), res.device())?;

@@ -20,17 +20,11 @@ pub fn param_shapes(cfg: &GuidanceNetConfig) -> Vec<(String, Vec<usize>)> {
     let mut v = vec![
         ("conv1.weight".to_string(), vec![cfg.conv1_filters, 1, k, k]),
         ("conv1.bias".to_string(), vec![cfg.conv1_filters]),
-        (
-            "conv2.weight".to_string(),
-            vec![cfg.conv2_filters, cfg.conv1_filters, k, k],
-        ),
+        ("conv2.weight".to_string(), vec![cfg.conv2_filters, cfg.conv1_filters, k, k]),
         ("conv2.bias".to_string(), vec![cfg.conv2_filters]),
     ];
     for suffix in ["", "_reverse"] {
-        v.push((
-            format!("lstm.weight_ih_l0{suffix}"),
-            vec![4 * h, cfg.lstm_input_len()],
-        ));
+        v.push((format!("lstm.weight_ih_l0{suffix}"), vec![4 * h, cfg.lstm_input_len()]));
         v.push((format!("lstm.weight_hh_l0{suffix}"), vec![4 * h, h]));
         v.push((format!("lstm.bias_ih_l0{suffix}"), vec![4 * h]));
         v.push((format!("lstm.bias_hh_l0{suffix}"), vec![4 * h]));
@@ -69,9 +63,7 @@ pub fn init_params(cfg: &GuidanceNetConfig, seed: u64) -> WeightList {
         .map(|(name, shape)| {
             let bound = init_bound(&name, &shape, cfg);
             let n: usize = shape.iter().product();
-            let data = (0..n)
-                .map(|_| rng.random_range(-bound..bound) as f32)
-                .collect();
+            let data = (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect();
             (name, shape, data)
         })
         .collect()

@@ -7,9 +7,7 @@ use crate::config::{ConfigError, ConventionsError, GuidanceNetConfig, InputConve
 use crate::dataset::{Sample, SampleError};
 use crate::features::{encode_angles, wrap_angle};
 use crate::infer::GuidanceModel;
-use crate::model_dir::{
-    CARD_FORMAT, ModelCard, ModelError, NamedWeights, SaveError, save_model_dir,
-};
+use crate::model_dir::{CARD_FORMAT, ModelCard, ModelError, NamedWeights, SaveError, save_model_dir};
 use crate::net::GuidanceNet;
 use crate::params::WeightList;
 use candle_core::{Device, Tensor};
@@ -156,11 +154,7 @@ impl TrainedModel {
 
     /// The inference model for these weights (no file round trip).
     pub fn to_model(&self) -> Result<GuidanceModel, ModelError> {
-        let weights: NamedWeights = self
-            .weights
-            .iter()
-            .map(|(n, s, v)| (n.clone(), (s.clone(), v.clone())))
-            .collect();
+        let weights: NamedWeights = self.weights.iter().map(|(n, s, v)| (n.clone(), (s.clone(), v.clone()))).collect();
         GuidanceModel::from_weights(self.card.clone(), weights)
     }
 }
@@ -173,11 +167,7 @@ pub fn encode_sample<'a>(s: &'a Sample, conv: &InputConventions) -> EncodedItem<
     EncodedItem {
         image: ImageRef::U8(&s.image),
         theta0,
-        positions: s
-            .path
-            .iter()
-            .map(|p| [p[0] * scale, p[1] * scale])
-            .collect(),
+        positions: s.path.iter().map(|p| [p[0] * scale, p[1] * scale]).collect(),
         targets: encode_angles(&labels, theta0),
     }
 }
@@ -207,27 +197,14 @@ fn make_batches(samples: &[Sample], size: usize, rng: Option<&mut ChaCha8Rng>) -
     batches
 }
 
-fn build_batch(
-    samples: &[Sample],
-    idx: &[usize],
-    cfg: &TrainConfig,
-    dev: &Device,
-) -> candle_core::Result<Batch> {
-    let items: Vec<EncodedItem<'_>> = idx
-        .iter()
-        .filter_map(|&i| samples.get(i))
-        .map(|s| encode_sample(s, &cfg.conventions))
-        .collect();
+fn build_batch(samples: &[Sample], idx: &[usize], cfg: &TrainConfig, dev: &Device) -> candle_core::Result<Batch> {
+    let items: Vec<EncodedItem<'_>> =
+        idx.iter().filter_map(|&i| samples.get(i)).map(|s| encode_sample(s, &cfg.conventions)).collect();
     Batch::new(&items, &cfg.net, &cfg.conventions, dev)
 }
 
 /// Validation loss and mean angular error (degrees, vertices after the first).
-fn evaluate(
-    net: &GuidanceNet,
-    samples: &[Sample],
-    cfg: &TrainConfig,
-    dev: &Device,
-) -> candle_core::Result<(f64, f64)> {
+fn evaluate(net: &GuidanceNet, samples: &[Sample], cfg: &TrainConfig, dev: &Device) -> candle_core::Result<(f64, f64)> {
     let mut loss_sum = 0.0;
     let mut loss_n = 0usize;
     let mut err_sum = 0.0;
@@ -236,8 +213,7 @@ fn evaluate(
         let batch = build_batch(samples, &idx, cfg, dev)?;
         let out = net.forward(&batch)?;
         let n = batch.b * batch.t * 2;
-        loss_sum +=
-            f64::from(candle_nn::loss::mse(&out, &batch.targets)?.to_scalar::<f32>()?) * n as f64;
+        loss_sum += f64::from(candle_nn::loss::mse(&out, &batch.targets)?.to_scalar::<f32>()?) * n as f64;
         loss_n += n;
         let o = out.flatten_all()?.to_vec1::<f32>()?;
         let g = batch.targets.flatten_all()?.to_vec1::<f32>()?;
@@ -249,14 +225,7 @@ fn evaluate(
             err_n += 1;
         }
     }
-    Ok((
-        loss_sum / loss_n.max(1) as f64,
-        if err_n == 0 {
-            0.0
-        } else {
-            err_sum / err_n as f64
-        },
-    ))
+    Ok((loss_sum / loss_n.max(1) as f64, if err_n == 0 { 0.0 } else { err_sum / err_n as f64 }))
 }
 
 fn snapshot(net: &GuidanceNet) -> candle_core::Result<WeightList> {
@@ -294,8 +263,11 @@ pub fn train(
     }
     for (set, data) in [("train", train), ("validation", val)] {
         for (index, s) in data.iter().enumerate() {
-            s.validate(config.net.image_side, config.net.max_steps)
-                .map_err(|source| TrainError::Sample { set, index, source })?;
+            s.validate(config.net.image_side, config.net.max_steps).map_err(|source| TrainError::Sample {
+                set,
+                index,
+                source,
+            })?;
         }
     }
     let dev = Device::Cpu;
@@ -303,12 +275,7 @@ pub fn train(
     let vars = net.vars().iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(
         vars,
-        AdamParams {
-            lr: config.learning_rate,
-            beta1: config.beta1,
-            beta2: config.beta2,
-            eps: config.eps,
-        },
+        AdamParams { lr: config.learning_rate, beta1: config.beta1, beta2: config.beta2, eps: config.eps },
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed_ba7c);
     let mut best: Option<Best> = None;
@@ -333,20 +300,11 @@ pub fn train(
         }
         let train_s = start.elapsed().as_secs_f64();
         let train_loss = loss_sum / n_seen.max(1) as f64;
-        let val_stats = if val.is_empty() {
-            None
-        } else {
-            Some(evaluate(&net, val, config, &dev)?)
-        };
+        let val_stats = if val.is_empty() { None } else { Some(evaluate(&net, val, config, &dev)?) };
         let score = val_stats.map_or(train_loss, |(_, err)| err);
         let is_best = best.as_ref().is_none_or(|b| score < b.score);
         if is_best {
-            best = Some(Best {
-                score,
-                epoch,
-                val: val_stats,
-                weights: snapshot(&net)?,
-            });
+            best = Some(Best { score, epoch, val: val_stats, weights: snapshot(&net)? });
         }
         let report = EpochReport {
             epoch,
@@ -376,19 +334,11 @@ pub fn train(
         best_epoch,
         training: config.metadata.clone(),
     };
-    Ok(TrainedModel {
-        card,
-        weights,
-        history,
-    })
+    Ok(TrainedModel { card, weights, history })
 }
 
 /// The loss of one batch on fresh weights — a helper for benchmarks and gradient checks.
-pub fn batch_loss(
-    net: &GuidanceNet,
-    samples: &[Sample],
-    conv: &InputConventions,
-) -> candle_core::Result<Tensor> {
+pub fn batch_loss(net: &GuidanceNet, samples: &[Sample], conv: &InputConventions) -> candle_core::Result<Tensor> {
     let items: Vec<EncodedItem<'_>> = samples.iter().map(|s| encode_sample(s, conv)).collect();
     let batch = Batch::new(&items, net.config(), conv, &Device::Cpu)?;
     net.loss(&batch)

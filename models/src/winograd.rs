@@ -27,12 +27,7 @@ fn a(y: [f32; 2]) -> [f32; 4] {
 }
 
 /// G for the 3-tap filter: rows of the 4×3 matrix.
-pub const G: [[f32; 3]; 4] = [
-    [1.0, 0.0, 0.0],
-    [0.5, 0.5, 0.5],
-    [0.5, -0.5, 0.5],
-    [0.0, 0.0, 1.0],
-];
+pub const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
 
 /// The `[16, 9]` matrix that maps a flattened 3×3 kernel to its 4×4 transform `G g Gᵀ`.
 pub fn kernel_transform_matrix() -> Vec<f32> {
@@ -106,12 +101,8 @@ impl WinogradShape {
                             &mut v3[base..base + t],
                         );
                         let ins = e0.iter().zip(e1).zip(o0).zip(o1);
-                        let dsts = outs
-                            .0
-                            .iter_mut()
-                            .zip(outs.1.iter_mut())
-                            .zip(outs.2.iter_mut())
-                            .zip(outs.3.iter_mut());
+                        let dsts =
+                            outs.0.iter_mut().zip(outs.1.iter_mut()).zip(outs.2.iter_mut()).zip(outs.3.iter_mut());
                         for ((((a0, a1), a2), a3), (((x0, x2), x1), x3)) in dsts.zip(ins) {
                             // tile columns (x0, x1, x2, x3) = (even k, odd k, even k+1, odd k+1)
                             *a0 = x0 - x2;
@@ -137,8 +128,7 @@ impl WinogradShape {
                         let tile = bi * p + ty * t + tx;
                         let mut tmp = [[0f32; 4]; 4];
                         for (i, row) in tmp.iter_mut().enumerate() {
-                            let x =
-                                [0, 1, 2, 3].map(|j| dv[((i * 4 + j) * self.c + c) * bp + tile]);
+                            let x = [0, 1, 2, 3].map(|j| dv[((i * 4 + j) * self.c + c) * bp + tile]);
                             *row = b(x);
                         }
                         for col in 0..4 {
@@ -245,15 +235,8 @@ fn bt_rows(x: [&[f32]; 4], out: &mut [f32], n: usize) {
     let (o1, rest) = rest.split_at_mut(n);
     let (o2, o3) = rest.split_at_mut(n);
     let [x0, x1, x2, x3] = x;
-    for (((((((a0, a1), a2), a3), y0), y1), y2), y3) in o0
-        .iter_mut()
-        .zip(o1.iter_mut())
-        .zip(o2.iter_mut())
-        .zip(o3.iter_mut())
-        .zip(x0)
-        .zip(x1)
-        .zip(x2)
-        .zip(x3)
+    for (((((((a0, a1), a2), a3), y0), y1), y2), y3) in
+        o0.iter_mut().zip(o1.iter_mut()).zip(o2.iter_mut()).zip(o3.iter_mut()).zip(x0).zip(x1).zip(x2).zip(x3)
     {
         *a0 = y0 - y2;
         *a1 = y1 + y2;
@@ -288,9 +271,7 @@ impl CustomOp1 for WinogradInput {
         Ok((CpuStorage::F32(v), Shape::from((16, w.c, w.b * w.tiles()))))
     }
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let g = grad
-            .contiguous()?
-            .apply_op1_no_bwd(&WinogradInputAdjoint(self.0))?;
+        let g = grad.contiguous()?.apply_op1_no_bwd(&WinogradInputAdjoint(self.0))?;
         Ok(Some(g.reshape(arg.shape())?))
     }
 }
@@ -304,10 +285,7 @@ impl CustomOp1 for WinogradInputAdjoint {
         let dv = f32_data_len(s, l, self.name(), 16 * w.c * w.b * w.tiles())?;
         let mut dd = vec![0f32; w.c * w.b * w.side() * w.side()];
         w.input_adjoint(dv, &mut dd);
-        Ok((
-            CpuStorage::F32(dd),
-            Shape::from((w.c, w.b, w.side(), w.side())),
-        ))
+        Ok((CpuStorage::F32(dd), Shape::from((w.c, w.b, w.side(), w.side()))))
     }
 }
 
@@ -323,9 +301,7 @@ impl CustomOp1 for WinogradOutput {
         Ok((CpuStorage::F32(y), Shape::from((o, w.b * w.r * w.r))))
     }
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let g = grad
-            .contiguous()?
-            .apply_op1_no_bwd(&WinogradOutputAdjoint(self.0, self.1))?;
+        let g = grad.contiguous()?.apply_op1_no_bwd(&WinogradOutputAdjoint(self.0, self.1))?;
         Ok(Some(g.reshape(arg.shape())?))
     }
 }
@@ -350,11 +326,7 @@ pub fn conv3x3(x: &Tensor, w: &Tensor) -> Result<Tensor> {
     let (c, b, s, s2) = x.dims4()?;
     let (o, wc, kh, kw) = w.dims4()?;
     if s != s2 || s < 4 || s % 2 != 0 || wc != c || kh != 3 || kw != 3 {
-        candle_core::bail!(
-            "winograd conv3x3: input {:?} / kernel {:?} unsupported",
-            x.dims(),
-            w.dims()
-        );
+        candle_core::bail!("winograd conv3x3: input {:?} / kernel {:?} unsupported", x.dims(), w.dims());
     }
     let shape = WinogradShape { c, b, r: s - 2 };
     let v = x.contiguous()?.apply_op1(WinogradInput(shape))?;
@@ -366,11 +338,7 @@ pub fn conv3x3(x: &Tensor, w: &Tensor) -> Result<Tensor> {
 pub fn transform_kernel(w: &Tensor) -> Result<Tensor> {
     let (o, c, _, _) = w.dims4()?;
     let gg = Tensor::from_vec(kernel_transform_matrix(), (16, 9), w.device())?;
-    w.reshape((o * c, 9))?
-        .matmul(&gg.t()?)?
-        .reshape((o, c, 16))?
-        .permute((2, 0, 1))?
-        .contiguous()
+    w.reshape((o * c, 9))?.matmul(&gg.t()?)?.reshape((o, c, 16))?.permute((2, 0, 1))?.contiguous()
 }
 
 /// What [`Conv2Pool`]'s forward keeps for its backward.
@@ -402,12 +370,7 @@ pub struct Conv2Pool {
 impl Conv2Pool {
     /// A fused op for `shape`, `o` output channels and a `pool`×`pool` pool (r % pool == 0).
     pub fn new(shape: WinogradShape, o: usize, pool: usize) -> Self {
-        Self {
-            shape,
-            o,
-            pool,
-            cache: std::sync::Mutex::new(None),
-        }
+        Self { shape, o, pool, cache: std::sync::Mutex::new(None) }
     }
 
     fn compute(&self, x: &[f32], u: &[f32]) -> Result<(Vec<f32>, Conv2PoolCache)> {
@@ -421,12 +384,7 @@ impl Conv2Pool {
         let m = ut.matmul(&v)?;
         let mut y = vec![0f32; o * w.b * r * r];
         with_f32(&m, |m| w.output(o, m, &mut y))?;
-        let pool = crate::ops::MaxPool {
-            n: o * w.b,
-            h: r,
-            w: r,
-            p,
-        };
+        let pool = crate::ops::MaxPool { n: o * w.b, h: r, w: r, p };
         let ps = r / p;
         let mut out = Vec::with_capacity(o * w.b * ps * ps);
         let mut argmax = Vec::with_capacity(o * w.b * ps * ps);
@@ -450,13 +408,7 @@ impl candle_core::CustomOp2 for Conv2Pool {
         "conv2_pool"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let w = self.shape;
         let x = f32_data_len(s1, l1, self.name(), w.c * w.b * w.side() * w.side())?;
         let u = f32_data_len(s2, l2, self.name(), 16 * self.o * w.c)?;
@@ -468,23 +420,14 @@ impl candle_core::CustomOp2 for Conv2Pool {
         Ok((CpuStorage::F32(out), Shape::from((self.o, w.b * ps * ps))))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        u: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, x: &Tensor, u: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let w = self.shape;
         let (o, r) = (self.o, w.r);
         let cached = self.cache.lock().ok().and_then(|mut s| s.take());
         let cache = match cached {
             Some(c) => c,
             None => {
-                let (xv, uv) = (
-                    x.flatten_all()?.to_vec1::<f32>()?,
-                    u.flatten_all()?.to_vec1::<f32>()?,
-                );
+                let (xv, uv) = (x.flatten_all()?.to_vec1::<f32>()?, u.flatten_all()?.to_vec1::<f32>()?);
                 self.compute(&xv, &uv)?.1
             }
         };
@@ -498,9 +441,7 @@ impl candle_core::CustomOp2 for Conv2Pool {
         let obp = o * bp;
         let mut dm = vec![0f32; 16 * obp];
         let per_plane = (r / self.pool) * (r / self.pool);
-        let planes = g
-            .chunks_exact(per_plane)
-            .zip(cache.argmax.chunks_exact(per_plane));
+        let planes = g.chunks_exact(per_plane).zip(cache.argmax.chunks_exact(per_plane));
         for (n, (gp, ap)) in planes.enumerate() {
             let (oc, bi) = (n / w.b, n % w.b);
             let base = oc * bp + bi * p;
@@ -523,9 +464,7 @@ impl candle_core::CustomOp2 for Conv2Pool {
         let u = u.detach();
         let du = dm.matmul(&cache.v.t()?)?; // [16, O, C]
         let dv = u.t()?.matmul(&dm)?.contiguous()?; // [16, C, B·P]
-        let dx = dv
-            .apply_op1_no_bwd(&WinogradInputAdjoint(w))?
-            .reshape(x.shape())?;
+        let dx = dv.apply_op1_no_bwd(&WinogradInputAdjoint(w))?.reshape(x.shape())?;
         Ok((Some(dx), Some(du)))
     }
 }

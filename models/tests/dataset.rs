@@ -4,9 +4,7 @@
 mod common;
 
 use std::collections::BTreeMap;
-use tandem_models::dataset::{
-    DatasetError, DatasetInfo, MANIFEST_FILE, SampleError, read_manifest,
-};
+use tandem_models::dataset::{DatasetError, DatasetInfo, MANIFEST_FILE, SampleError, read_manifest};
 use tandem_models::{InputConventions, ShardWriter, read_dataset};
 
 fn info(side: usize) -> DatasetInfo {
@@ -16,10 +14,7 @@ fn info(side: usize) -> DatasetInfo {
         seed: 42,
         footprint: serde_json::json!({"pivot_distance": 2.2}),
         label_planner: "rrt".into(),
-        input_conventions: InputConventions {
-            image_side_px: side,
-            ..Default::default()
-        },
+        input_conventions: InputConventions { image_side_px: side, ..Default::default() },
         max_steps: 64,
         command: None,
     }
@@ -39,10 +34,7 @@ fn write_read_round_trip_over_several_shards() {
     let (m2, back) = read_dataset(dir.path()).unwrap();
     assert_eq!(m2, manifest);
     assert_eq!(back, samples);
-    assert_eq!(
-        read_manifest(dir.path()).unwrap().shards[2].file,
-        "shard-00002.safetensors"
-    );
+    assert_eq!(read_manifest(dir.path()).unwrap().shards[2].file, "shard-00002.safetensors");
 }
 
 #[test]
@@ -52,16 +44,7 @@ fn invalid_sample_is_refused_on_write() {
     let mut s = common::synthetic_samples(1, 14, &[3], 3).remove(0);
     s.labels.pop();
     let err = w.push(s).unwrap_err();
-    assert!(
-        matches!(
-            err,
-            DatasetError::Sample {
-                source: SampleError::LabelCount { .. },
-                ..
-            }
-        ),
-        "{err}"
-    );
+    assert!(matches!(err, DatasetError::Sample { source: SampleError::LabelCount { .. }, .. }), "{err}");
 }
 
 #[test]
@@ -76,10 +59,7 @@ fn corrupt_shard_and_bad_manifest_name_the_file() {
     let bytes = std::fs::read(&shard).unwrap();
     std::fs::write(&shard, &bytes[..bytes.len() - 3]).unwrap();
     let err = read_dataset(dir.path()).unwrap_err();
-    assert!(
-        matches!(&err, DatasetError::Corrupt { path, .. } if path == &shard),
-        "{err}"
-    );
+    assert!(matches!(&err, DatasetError::Corrupt { path, .. } if path == &shard), "{err}");
     assert!(err.to_string().contains("shard-00000.safetensors"));
     std::fs::write(dir.path().join(MANIFEST_FILE), "{").unwrap();
     let err = read_dataset(dir.path()).unwrap_err();

@@ -10,29 +10,17 @@ use tandem_models::params::init_params;
 use tandem_models::{GuidanceModel, InputError, ModelError, TrainedModel};
 
 fn saved(dir: &Path, cfg: &GuidanceNetConfig) {
-    TrainedModel {
-        card: common::card_for(cfg),
-        weights: init_params(cfg, 1),
-        history: vec![],
-    }
-    .save(dir)
-    .unwrap();
+    TrainedModel { card: common::card_for(cfg), weights: init_params(cfg, 1), history: vec![] }.save(dir).unwrap();
 }
 
 #[test]
 fn missing_files() {
     let dir = tempfile::tempdir().unwrap();
-    assert!(matches!(
-        GuidanceModel::load(dir.path()),
-        Err(ModelError::MissingFile { .. })
-    ));
+    assert!(matches!(GuidanceModel::load(dir.path()), Err(ModelError::MissingFile { .. })));
     saved(dir.path(), &common::small_config());
     std::fs::remove_file(dir.path().join(WEIGHTS_FILE)).unwrap();
     let err = GuidanceModel::load(dir.path()).unwrap_err();
-    assert!(
-        matches!(&err, ModelError::MissingFile { path } if path.ends_with(WEIGHTS_FILE)),
-        "{err}"
-    );
+    assert!(matches!(&err, ModelError::MissingFile { path } if path.ends_with(WEIGHTS_FILE)), "{err}");
 }
 
 #[test]
@@ -44,10 +32,7 @@ fn truncated_weights() {
     for cut in [0, 4, 8, 100, bytes.len() / 2, bytes.len() - 1] {
         std::fs::write(&p, &bytes[..cut]).unwrap();
         let err = GuidanceModel::load(dir.path()).unwrap_err();
-        assert!(
-            matches!(err, ModelError::Corrupt { .. }),
-            "cut at {cut}: {err}"
-        );
+        assert!(matches!(err, ModelError::Corrupt { .. }), "cut at {cut}: {err}");
     }
 }
 
@@ -59,15 +44,9 @@ fn corrupt_weights() {
     let mut bytes = std::fs::read(&p).unwrap();
     bytes[8] = b'!'; // the JSON header must start with `{`
     std::fs::write(&p, &bytes).unwrap();
-    assert!(matches!(
-        GuidanceModel::load(dir.path()),
-        Err(ModelError::Corrupt { .. })
-    ));
+    assert!(matches!(GuidanceModel::load(dir.path()), Err(ModelError::Corrupt { .. })));
     std::fs::write(&p, b"this is not a safetensors file at all").unwrap();
-    assert!(matches!(
-        GuidanceModel::load(dir.path()),
-        Err(ModelError::Corrupt { .. })
-    ));
+    assert!(matches!(GuidanceModel::load(dir.path()), Err(ModelError::Corrupt { .. })));
 }
 
 #[test]
@@ -76,38 +55,19 @@ fn wrong_architecture() {
     let cfg = common::small_config();
     saved(dir.path(), &cfg);
     // The card claims a bigger LSTM than the weights have.
-    let bigger = GuidanceNetConfig {
-        lstm_hidden: 16,
-        ..cfg.clone()
-    };
-    std::fs::write(
-        dir.path().join(CARD_FILE),
-        serde_json::to_string(&common::card_for(&bigger)).unwrap(),
-    )
-    .unwrap();
+    let bigger = GuidanceNetConfig { lstm_hidden: 16, ..cfg.clone() };
+    std::fs::write(dir.path().join(CARD_FILE), serde_json::to_string(&common::card_for(&bigger)).unwrap()).unwrap();
     let err = GuidanceModel::load(dir.path()).unwrap_err();
     assert!(matches!(err, ModelError::TensorMismatch { .. }), "{err}");
     // A tensor is missing.
     let mut weights = init_params(&cfg, 1);
     weights.retain(|(n, _, _)| n != "head.bias");
-    TrainedModel {
-        card: common::card_for(&cfg),
-        weights,
-        history: vec![],
-    }
-    .save(dir.path())
-    .unwrap();
+    TrainedModel { card: common::card_for(&cfg), weights, history: vec![] }.save(dir.path()).unwrap();
     let err = GuidanceModel::load(dir.path()).unwrap_err();
-    assert!(
-        matches!(&err, ModelError::MissingTensor { name, .. } if name == "head.bias"),
-        "{err}"
-    );
+    assert!(matches!(&err, ModelError::MissingTensor { name, .. } if name == "head.bias"), "{err}");
     // An unusable card.
     std::fs::write(dir.path().join(CARD_FILE), "{\"format\": 3}").unwrap();
-    assert!(matches!(
-        GuidanceModel::load(dir.path()),
-        Err(ModelError::Card { .. })
-    ));
+    assert!(matches!(GuidanceModel::load(dir.path()), Err(ModelError::Card { .. })));
 }
 
 #[test]
@@ -121,29 +81,14 @@ fn bad_inputs() {
         other => panic!("expected BadInput, got {other:?}"),
     };
     assert_eq!(bad(model.predict(&img, 0.0, &[])), InputError::EmptyPath);
-    assert_eq!(
-        bad(model.predict(&img, f64::NAN, &path)),
-        InputError::NotFinite("theta0")
-    );
-    assert_eq!(
-        bad(model.predict(&img, 0.0, &[[0.0, f64::INFINITY]])),
-        InputError::NotFinite("a path coordinate")
-    );
+    assert_eq!(bad(model.predict(&img, f64::NAN, &path)), InputError::NotFinite("theta0"));
+    assert_eq!(bad(model.predict(&img, 0.0, &[[0.0, f64::INFINITY]])), InputError::NotFinite("a path coordinate"));
     let long: Vec<[f64; 2]> = (0..65).map(|i| [i as f64, 0.0]).collect();
-    assert_eq!(
-        bad(model.predict(&img, 0.0, &long)),
-        InputError::TooManySteps { len: 65, max: 64 }
-    );
-    assert!(matches!(
-        bad(model.predict(&img[1..], 0.0, &path)),
-        InputError::ImageSize { .. }
-    ));
+    assert_eq!(bad(model.predict(&img, 0.0, &long)), InputError::TooManySteps { len: 65, max: 64 });
+    assert!(matches!(bad(model.predict(&img[1..], 0.0, &path)), InputError::ImageSize { .. }));
     let mut nan_img = img.clone();
     nan_img[3] = f32::NAN;
-    assert_eq!(
-        bad(model.predict(&nan_img, 0.0, &path)),
-        InputError::NotFinite("an image pixel")
-    );
+    assert_eq!(bad(model.predict(&nan_img, 0.0, &path)), InputError::NotFinite("an image pixel"));
     let ok = model.predict(&img, 0.5, &path).unwrap();
     assert_eq!(ok.len(), 2);
     assert_eq!(ok[0], 0.5, "a prediction starts at θ0 exactly");

@@ -3,9 +3,7 @@
 
 use std::f64::consts::PI;
 use tandem_models::InputConventions;
-use tandem_models::features::{
-    decode_angles, egocentric_image, encode_angles, encode_path, unwrap_angles, wrap_angle,
-};
+use tandem_models::features::{decode_angles, egocentric_image, encode_angles, encode_path, unwrap_angles, wrap_angle};
 
 #[test]
 fn image_is_egocentric_ahead_right_left_top() {
@@ -18,11 +16,7 @@ fn image_is_egocentric_ahead_right_left_top() {
     for r in 0..side {
         for c in 0..side {
             let want = if c >= side / 2 { 1.0 } else { 0.0 };
-            assert!(
-                (img[r * side + c] - want).abs() < 1e-6,
-                "ahead: pixel ({r}, {c}) = {}",
-                img[r * side + c]
-            );
+            assert!((img[r * side + c] - want).abs() < 1e-6, "ahead: pixel ({r}, {c}) = {}", img[r * side + c]);
         }
     }
     let left = |x: f64, _y: f64| if x < origin[0] - 0.01 { 1.0 } else { 0.0 };
@@ -33,17 +27,10 @@ fn image_is_egocentric_ahead_right_left_top() {
     }
     // Unknown (NaN) blocks; thin walls show as a partial pixel.
     let nan = |_x: f64, _y: f64| f32::NAN;
-    assert!(
-        egocentric_image(&nan, origin, 0.0, &conv)
-            .iter()
-            .all(|&v| v == 1.0)
-    );
+    assert!(egocentric_image(&nan, origin, 0.0, &conv).iter().all(|&v| v == 1.0));
     let wall = |x: f64, _y: f64| if (x - 105.6).abs() < 0.1 { 1.0 } else { 0.0 };
     let img = egocentric_image(&wall, origin, 0.0, &conv);
-    assert!(
-        img.iter().any(|&v| v > 0.0 && v < 1.0),
-        "a 0.2 m wall shows"
-    );
+    assert!(img.iter().any(|&v| v > 0.0 && v < 1.0), "a 0.2 m wall shows");
 }
 
 #[test]
@@ -51,18 +38,11 @@ fn path_is_rotated_and_scaled() {
     let conv = InputConventions::default();
     let th = 0.9f64;
     let p0 = [3.0, -4.0];
-    let path = [
-        p0,
-        [p0[0] + 5.0 * th.cos(), p0[1] + 5.0 * th.sin()],
-        [p0[0] - 5.0 * th.sin(), p0[1] + 5.0 * th.cos()],
-    ];
+    let path = [p0, [p0[0] + 5.0 * th.cos(), p0[1] + 5.0 * th.sin()], [p0[0] - 5.0 * th.sin(), p0[1] + 5.0 * th.cos()]];
     let enc = encode_path(&path, th, &conv);
     let want = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
     for (e, w) in enc.iter().zip(want) {
-        assert!(
-            (e[0] - w[0]).abs() < 1e-6 && (e[1] - w[1]).abs() < 1e-6,
-            "{e:?} vs {w:?}"
-        );
+        assert!((e[0] - w[0]).abs() < 1e-6 && (e[1] - w[1]).abs() < 1e-6, "{e:?} vs {w:?}");
     }
 }
 

@@ -11,12 +11,7 @@ use tandem_models::features::{encode_path, image_from_u8};
 use tandem_models::train::{TrainConfig, batch_loss};
 use tandem_models::{GuidanceModel, GuidanceNet, TrainProgress, train};
 
-fn compare_fast_and_graph(
-    model: &GuidanceModel,
-    image: &[f32],
-    theta0: f64,
-    path: &[[f64; 2]],
-) -> f32 {
+fn compare_fast_and_graph(model: &GuidanceModel, image: &[f32], theta0: f64, path: &[[f64; 2]]) -> f32 {
     let fast = model.predict_raw(image, theta0, path).unwrap();
     let net = model.to_net().unwrap();
     let item = EncodedItem {
@@ -26,19 +21,9 @@ fn compare_fast_and_graph(
         targets: vec![],
     };
     let batch = Batch::new(&[item], model.config(), model.conventions(), &Device::Cpu).unwrap();
-    let graph = net
-        .forward(&batch)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1::<f32>()
-        .unwrap();
+    let graph = net.forward(&batch).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert_eq!(graph.len(), fast.len() * 2);
-    fast.iter()
-        .flatten()
-        .zip(&graph)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max)
+    fast.iter().flatten().zip(&graph).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
 }
 
 #[test]
@@ -57,9 +42,7 @@ fn loaded_model_matches_training_graph_paper_shapes() {
     let samples = common::synthetic_samples(3, cfg.image_side, &[1, 6, 64], 4);
     for (i, s) in samples.iter().enumerate() {
         let image = image_from_u8(&s.image);
-        let path: Vec<[f64; 2]> = (0..[1, 6, 64][i])
-            .map(|k| [10.0 + 0.7 * k as f64, -3.0 + 0.4 * k as f64])
-            .collect();
+        let path: Vec<[f64; 2]> = (0..[1, 6, 64][i]).map(|k| [10.0 + 0.7 * k as f64, -3.0 + 0.4 * k as f64]).collect();
         let diff = compare_fast_and_graph(&loaded, &image, 1.1, &path);
         assert!(diff < 1e-5, "T={}: max difference {diff}", path.len());
     }
@@ -81,9 +64,7 @@ fn loaded_model_matches_training_graph_im2col_path() {
     let model = common::random_model(&cfg, 5);
     let samples = common::synthetic_samples(2, cfg.image_side, &[4], 6);
     for s in &samples {
-        let path: Vec<[f64; 2]> = (0..4)
-            .map(|k| [1.0 + k as f64, 2.0 - 0.5 * k as f64])
-            .collect();
+        let path: Vec<[f64; 2]> = (0..4).map(|k| [1.0 + k as f64, 2.0 - 0.5 * k as f64]).collect();
         let diff = compare_fast_and_graph(&model, &image_from_u8(&s.image), -2.0, &path);
         assert!(diff < 1e-5, "max difference {diff}");
     }
@@ -95,29 +76,14 @@ fn training_is_deterministic_and_lowers_validation_loss() {
     let conv = common::conventions_for(&cfg);
     let train_set = common::synthetic_samples(150, cfg.image_side, &[2, 4, 6], 1);
     let val_set = common::synthetic_samples(50, cfg.image_side, &[3, 5], 2);
-    let tc = TrainConfig {
-        net: cfg.clone(),
-        conventions: conv.clone(),
-        epochs: 6,
-        seed: 9,
-        ..Default::default()
-    };
+    let tc = TrainConfig { net: cfg.clone(), conventions: conv.clone(), epochs: 6, seed: 9, ..Default::default() };
     // Initial validation loss: train() starts from GuidanceNet::new with the same seed.
     let net0 = GuidanceNet::new(&cfg, tc.seed, &Device::Cpu).unwrap();
     let mut initial = 0.0;
     let mut n = 0.0;
     for t in [3, 5] {
-        let group: Vec<_> = val_set
-            .iter()
-            .filter(|s| s.path.len() == t)
-            .cloned()
-            .collect();
-        let l = f64::from(
-            batch_loss(&net0, &group, &conv)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap(),
-        );
+        let group: Vec<_> = val_set.iter().filter(|s| s.path.len() == t).cloned().collect();
+        let l = f64::from(batch_loss(&net0, &group, &conv).unwrap().to_scalar::<f32>().unwrap());
         initial += l * (group.len() * t) as f64;
         n += (group.len() * t) as f64;
     }
@@ -134,10 +100,7 @@ fn training_is_deterministic_and_lowers_validation_loss() {
     assert!(best < 0.8 * initial, "validation loss {initial} → {best}");
     assert!(run.card.val_error_deg.unwrap() < reports[0].val_error_deg.unwrap() + 1e-9);
     let again = train(&tc, &train_set, &val_set, &mut |_| {}).unwrap();
-    assert_eq!(
-        run.weights, again.weights,
-        "same seed, same data → same weights"
-    );
+    assert_eq!(run.weights, again.weights, "same seed, same data → same weights");
     // The kept weights are the best epoch's, and the card says which.
     let best_epoch = run.card.best_epoch.unwrap();
     assert!(reports[best_epoch - 1].is_best);

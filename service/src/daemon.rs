@@ -11,18 +11,22 @@
 //!   `no_plan` — leaves before the deadline: never late, never silent;
 //! - waiting requests are served earliest deadline first, one worker per core.
 
-use crate::collision::CollisionChecker;
-use crate::deviation::{Deviation, InputError};
-use crate::planner::{Budget, PlanOutcome, PlanResult, PlannerKind, PlanningSettings, Predictor, guided, plan_with, rrt};
 use std::collections::BinaryHeap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::Duration;
+use std::time::Instant;
 use tandem_client::transport::DEFAULT_HEARTBEAT_PERIOD;
 use tandem_client::{
-    BackupPlan, DeviationEvent, ErrorReason, IncomingRequest, MonoTime, PlanStats, PlanStatus, Planner,
-    PlannerPreference, ServerEndpoint, ServerError,
+    BackupPlan, DeviationEvent, ErrorReason, IncomingRequest, MonoTime, PlanStats, PlanStatus, Planner, ServerEndpoint,
+    ServerError,
 };
+use tandem_core::collision::CollisionChecker;
+use tandem_core::deviation::Deviation;
+use tandem_core::planner::{
+    DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, PlanResult, Predictor, Rrt, RrtOptions, Search,
+};
+use tandem_core::system::SystemParams;
 use tracing::{debug, error, info, info_span, warn};
 
 /// Settings of the daemon.
@@ -42,10 +46,13 @@ pub struct DaemonOptions {
     pub max_budget: Option<Duration>,
     /// Planning threads (default: one per core).
     pub workers: Option<usize>,
-    pub rrt: rrt::RrtOptions,
-    pub guided: guided::GuidedOptions,
+    /// Plain RRT's options (requests for `rrt`, and `auto` when it means plain RRT).
+    pub rrt: RrtOptions,
+    /// The guided planner's options, its fallback's RRT options included.
+    pub guided: GuidedOptions,
     /// The planner for requests that leave the choice to the service (`auto`).
-    pub default_planner: PlannerKind,
+    pub default_planner: Planner,
+    /// Iteration budget per request, besides the time budget.
     pub max_iterations: u64,
 }
 
@@ -58,12 +65,12 @@ impl Default for DaemonOptions {
             min_budget: Duration::from_micros(200),
             max_budget: Some(Duration::from_millis(10)),
             workers: None,
-            rrt: rrt::RrtOptions::default(),
-            guided: guided::GuidedOptions::default(),
+            rrt: RrtOptions::default(),
+            guided: GuidedOptions::default(),
             // Measured (`tandem eval`): plain RRT's median is below GuidanceNet's inference
             // time alone on every real map, so `auto` means plain RRT; guided on request.
-            default_planner: PlannerKind::Rrt,
-            max_iterations: Budget::default().max_iterations,
+            default_planner: Planner::Rrt,
+            max_iterations: DEFAULT_MAX_ITERATIONS,
         }
     }
 }
@@ -83,7 +90,12 @@ pub struct ServeSummary {
 /// The calling thread only receives: it answers malformed requests at once and queues the
 /// rest, earliest deadline first, for one planning worker per core — so a request never
 /// waits behind a whole batch.
-pub fn serve(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, stop: &AtomicBool) -> Result<ServeSummary, ServerError> {
+pub fn serve(
+    checker: &CollisionChecker,
+    predictor: Option<&dyn Predictor>,
+    options: &DaemonOptions,
+    stop: &AtomicBool,
+) -> Result<ServeSummary, ServerError> {
     let endpoint = ServerEndpoint::builder()
         .service(options.service.clone())
         .max_clients(options.max_clients)
@@ -103,13 +115,14 @@ pub fn serve(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, opti
                 if let Err(e) = publisher.publish() {
                     warn!(error = %e, "heartbeat failed");
                 }
-                std::thread::sleep(DEFAULT_HEARTBEAT_PERIOD / 2);
+                std::thread::sleep(DEFAULT_HEARTBEAT_PERIOD);
             }
         });
         for _ in 0..workers {
             scope.spawn(|| {
+                let mut planners = Planners::new(checker, predictor, options);
                 while let Some(request) = queue.pop() {
-                    let counter = if answer_request(checker, predictor, options, request) { &answered } else { &failed };
+                    let counter = if answer_request(&mut planners, options, request) { &answered } else { &failed };
                     counter.fetch_add(1, Ordering::Relaxed);
                 }
             });
@@ -208,7 +221,7 @@ impl JobQueue {
     }
 }
 
-fn answer_request(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, request: IncomingRequest) -> bool {
+fn answer_request(planners: &mut Planners<'_>, options: &DaemonOptions, request: IncomingRequest) -> bool {
     let id = request.request_id().0;
     let span = info_span!("request", id, planner = tracing::field::Empty, budget_us = tracing::field::Empty);
     let _guard = span.enter();
@@ -221,11 +234,13 @@ fn answer_request(checker: &CollisionChecker, predictor: Option<&dyn Predictor>,
     };
     let now = MonoTime::now();
     debug!(
-        queued_us = request.received_at().saturating_duration_since(MonoTime::from_nanos(request.raw().sent_at_ns)).as_micros() as u64,
+        queued_us =
+            request.received_at().saturating_duration_since(MonoTime::from_nanos(request.raw().sent_at_ns)).as_micros()
+                as u64,
         waited_us = now.saturating_duration_since(request.received_at()).as_micros() as u64,
         "received"
     );
-    let plan = plan_event(checker, predictor, options, &event, now);
+    let plan = plan_event(planners, options, &event, now);
     if plan.status == PlanStatus::BadRequest {
         warn!(reason = ?plan.reason, "bad request");
     }
@@ -242,21 +257,45 @@ fn report(sent: Result<(), ServerError>) -> bool {
     }
 }
 
+/// The planners one worker reuses across requests: built once, their buffers keep the
+/// capacity the largest request so far needed.
+#[derive(Debug)]
+pub struct Planners<'a> {
+    rrt: Rrt<'a>,
+    guided: Guided<'a>,
+    system: SystemParams,
+}
+
+impl<'a> Planners<'a> {
+    /// Plain and guided RRT on `checker`; `predictor` (GuidanceNet on the same map) serves
+    /// the guided planner, which without it answers with plain RRT as `fallback`.
+    pub fn new(checker: &'a CollisionChecker, predictor: Option<&'a dyn Predictor>, options: &DaemonOptions) -> Self {
+        Self {
+            rrt: Rrt::new(checker, options.rrt),
+            guided: Guided::new(checker, predictor, options.guided),
+            system: *checker.system(),
+        }
+    }
+}
+
 /// Plans one validated event under the deadline policy (pure: no transport).
-pub fn plan_event(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, options: &DaemonOptions, event: &DeviationEvent, now: MonoTime) -> BackupPlan {
+pub fn plan_event(
+    planners: &mut Planners<'_>,
+    options: &DaemonOptions,
+    event: &DeviationEvent,
+    now: MonoTime,
+) -> BackupPlan {
     let deadline = event.deadline();
     if deadline.has_passed() || deadline <= now {
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlinePassed));
     }
-    if event.planner() == PlannerPreference::Lattice {
+    let planner = event.planner().unwrap_or(options.default_planner);
+    if planner == Planner::Lattice {
         // The lattice is a yardstick with no time bound: never on the real-time path.
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::Unsupported));
     }
-    let deviation = match Deviation::from_pairs(event.theta0(), event.human_path()) {
-        Ok(d) => d,
-        Err(e) => return BackupPlan::without_path(PlanStatus::BadRequest, Some(input_reason(&e))),
-    };
-    let respond_by = MonoTime::from_nanos(deadline.as_nanos().saturating_sub(options.response_margin.as_nanos() as u64));
+    let respond_by =
+        MonoTime::from_nanos(deadline.as_nanos().saturating_sub(options.response_margin.as_nanos() as u64));
     let mut budget = respond_by.saturating_duration_since(now);
     for cap in [event.budget(), options.max_budget].into_iter().flatten() {
         budget = budget.min(cap);
@@ -266,50 +305,24 @@ pub fn plan_event(checker: &CollisionChecker, predictor: Option<&dyn Predictor>,
         warn!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
         return BackupPlan::without_path(PlanStatus::NoPlan, None);
     }
-    let kind = match event.planner() {
-        PlannerPreference::Rrt => PlannerKind::Rrt,
-        PlannerPreference::Guided => PlannerKind::Guided,
-        _ => options.default_planner,
+    tracing::Span::current().record("planner", planner.name());
+    let search =
+        Search { seed: event.seed(), deadline: Instant::now() + budget, max_iterations: options.max_iterations };
+    // Without a model, or when the prediction fails, the guided planner answers with plain
+    // RRT and says so: the plan goes out as `fallback`, never as a guided one.
+    let deviation = event.deviation();
+    let result = match planner {
+        Planner::Guided => planners.guided.solve(deviation, &search),
+        Planner::Rrt | Planner::Lattice => planners.rrt.solve(deviation, &search),
     };
-    tracing::Span::current().record("planner", kind.name());
-    let settings = PlanningSettings {
-        kind,
-        budget: Budget { time: budget, max_iterations: options.max_iterations },
-        seed: event.seed(),
-        rrt: options.rrt,
-        guided: options.guided,
-        ..PlanningSettings::default()
-    };
-    // Without a model, or when the prediction fails, plan_with answers with plain RRT and
-    // says so: the plan goes out as `fallback`, never as a guided one.
-    let result = plan_with(checker, &deviation, &settings, predictor);
     debug!(time_ms = result.stats.time_ms, inference_ms = ?result.stats.inference_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
-    let (planner, status_found) = match (kind, &result.fallback) {
-        (PlannerKind::Guided, None) => (Planner::Guided, PlanStatus::Ok),
-        (PlannerKind::Guided, Some(_)) => (Planner::Rrt, PlanStatus::Fallback),
-        _ => (Planner::Rrt, PlanStatus::Ok),
-    };
-    to_backup_plan(&deviation, checker, &result, planner, status_found)
-}
-
-fn input_reason(e: &InputError) -> ErrorReason {
-    match e {
-        InputError::NotFinite { .. } => ErrorReason::NonFinite,
-        InputError::TooManyPoints(_) => ErrorReason::PathTooLong,
-        InputError::TooFewPoints(_) | InputError::ZeroLength => ErrorReason::EmptyPath,
-    }
+    to_backup_plan(deviation, &planners.system, &result)
 }
 
 /// The wire form of a planner's result.
-pub fn to_backup_plan(deviation: &Deviation, checker: &CollisionChecker, result: &PlanResult, planner: Planner, found: PlanStatus) -> BackupPlan {
-    let status = match &result.outcome {
-        PlanOutcome::Found(_) => found,
-        PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. } => PlanStatus::Infeasible,
-        PlanOutcome::NoPlan { .. } => PlanStatus::NoPlan,
-        PlanOutcome::BadInput(_) => PlanStatus::BadRequest,
-    };
-    let mut plan = BackupPlan::without_path(status, None);
-    plan.planner = Some(planner);
+pub fn to_backup_plan(deviation: &Deviation, system: &SystemParams, result: &PlanResult) -> BackupPlan {
+    let mut plan = BackupPlan::without_path(result.status(), None);
+    plan.planner = Some(result.planner);
     plan.stats = PlanStats {
         time_ms: result.stats.time_ms,
         inference_ms: result.stats.inference_ms.unwrap_or(0.0),
@@ -317,9 +330,9 @@ pub fn to_backup_plan(deviation: &Deviation, checker: &CollisionChecker, result:
         collision_checks: result.stats.collision_checks,
         ..PlanStats::default()
     };
-    if let PlanOutcome::Found(p) = &result.outcome {
+    if let Some(p) = result.plan() {
         plan.waypoints = p.waypoints.iter().map(|w| (w.s, w.theta)).collect();
-        plan.robot_path = p.robot_path(deviation, checker.system()).iter().map(|r| [r.x, r.y]).collect();
+        plan.robot_path = p.robot_path(deviation, system).iter().map(|r| [r.x, r.y]).collect();
         plan.theta_at_vertices = p.theta_at_vertices(deviation);
     }
     plan

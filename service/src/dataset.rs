@@ -7,16 +7,15 @@
 //! the blocks `k ≡ i (mod n)` with the same contents and file names as the full run, so
 //! the shard directories together are the full dataset.
 
-use crate::cases::{SamplingOptions, cases_in_window, draw_window};
-use crate::collision::CollisionChecker;
-use crate::deviation::Deviation;
 use crate::guidance::local_image;
-use crate::map::Map;
-use crate::planner::{Budget, lattice, rrt};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::time::Duration;
+use tandem_core::cases::{SamplingOptions, cases_in_window, draw_window};
+use tandem_core::collision::CollisionChecker;
+use tandem_core::deviation::Deviation;
+use tandem_core::map::Map;
+use tandem_core::planner::{Lattice, LatticeOptions, Rrt, RrtOptions, Search};
 use tandem_models::features::image_to_u8;
 use tandem_models::{InputConventions, Sample};
 
@@ -61,7 +60,8 @@ pub struct WindowTask {
 /// The shard files of a run and the windows each holds, in order. With `shard = (i, n)`
 /// only the files `k ≡ i (mod n)` are kept.
 pub fn shard_plan(maps: usize, options: &DatasetOptions, shard: (usize, usize)) -> Vec<(usize, Vec<WindowTask>)> {
-    let tasks: Vec<WindowTask> = (0..maps).flat_map(|map| (0..options.windows_per_map).map(move |window| WindowTask { map, window })).collect();
+    let tasks: Vec<WindowTask> =
+        (0..maps).flat_map(|map| (0..options.windows_per_map).map(move |window| WindowTask { map, window })).collect();
     let (i, n) = (shard.0, shard.1.max(1));
     tasks
         .chunks(options.windows_per_shard.max(1))
@@ -82,11 +82,20 @@ pub struct WindowSamples {
 }
 
 /// Draws and labels the deviations of one window.
-pub fn window_samples(map: &Map, free: &[(i64, i64)], checker: &CollisionChecker, task: WindowTask, options: &DatasetOptions, conventions: &InputConventions) -> WindowSamples {
+pub fn window_samples(
+    map: &Map,
+    free: &[(i64, i64)],
+    checker: &CollisionChecker,
+    task: WindowTask,
+    options: &DatasetOptions,
+    conventions: &InputConventions,
+) -> WindowSamples {
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     rng.set_stream(((task.map as u64) << 32) | task.window as u64);
     let mut out = WindowSamples::default();
-    let Some(center) = draw_window(map, free, &mut rng, &options.sampling, options.sampling.max_tries) else { return out };
+    let Some(center) = draw_window(map, free, &mut rng, &options.sampling, options.sampling.max_tries) else {
+        return out;
+    };
     let mut cases = Vec::new();
     let limit = options.sampling.starts_per_window * options.sampling.paths_per_start;
     cases_in_window(map, checker, &mut rng, center, &options.sampling, &mut cases, limit);
@@ -97,7 +106,8 @@ pub fn window_samples(map: &Map, free: &[(i64, i64)], checker: &CollisionChecker
         match label(checker, &deviation, options.labels, label_seed) {
             Some(theta) => {
                 let image = image_to_u8(&local_image(map, &deviation, conventions));
-                let sample = Sample::from_world(image, deviation.theta0, &case.human_path, &theta).with_map_index(task.map as u32);
+                let sample = Sample::from_world(image, deviation.theta0(), &case.human_path, &theta)
+                    .with_map_index(task.map as u32);
                 out.samples.push(sample);
             }
             None => out.unlabelled += 1,
@@ -109,12 +119,11 @@ pub fn window_samples(map: &Map, free: &[(i64, i64)], checker: &CollisionChecker
 /// θ at each path vertex of a smooth valid plan, or `None` when the planner finds none.
 pub fn label(checker: &CollisionChecker, deviation: &Deviation, planner: LabelPlanner, seed: u64) -> Option<Vec<f64>> {
     let result = match planner {
-        LabelPlanner::Lattice => lattice::plan(checker, deviation, &lattice::LatticeOptions::default()),
+        LabelPlanner::Lattice => Lattice::new(checker, LatticeOptions::default()).solve(deviation),
         LabelPlanner::Rrt => {
             // Iterations only, no clock: the same seed gives the same label on any machine.
-            let options = rrt::RrtOptions { shortcut_attempts: 64, ..Default::default() };
-            let budget = Budget { time: Duration::from_secs(3600), max_iterations: 5_000 };
-            rrt::plan(checker, deviation, &options, budget, seed)
+            let options = RrtOptions { shortcut_attempts: 64, ..Default::default() };
+            Rrt::new(checker, options).solve(deviation, &Search::iterations(5_000).with_seed(seed))
         }
     };
     result.plan().map(|p| p.theta_at_vertices(deviation))
@@ -125,4 +134,3 @@ pub fn label(checker: &CollisionChecker, deviation: &Deviation, planner: LabelPl
 pub fn generated_map_seeds(n: usize, first_seed: u64) -> Vec<u64> {
     (0..n as u64).map(|k| first_seed + k).collect()
 }
-

@@ -7,41 +7,31 @@
 
 use serde::Serialize;
 use std::collections::BTreeMap;
+use tandem_core::Planner;
+pub use tandem_core::stats::Quantiles;
+use tandem_core::stats::{quantile, sorted_finite};
 
 /// One planner run on one deviation with one seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Run {
+    /// Index of the deviation.
     pub case: usize,
+    /// Its length, rounded to whole metres.
     pub length: u32,
+    /// The planner's seed.
     pub seed: u64,
-    pub planner: &'static str,
+    /// Which planner ran.
+    pub planner: Planner,
+    /// Whether it found a plan itself (a fallback's plan does not count).
     pub success: bool,
     /// Time to the plan (or to giving up), inference included.
     pub time_ms: f64,
+    /// Its inference time (guided only).
     pub inference_ms: Option<f64>,
+    /// Search iterations.
     pub iterations: u64,
+    /// Configuration checks.
     pub collision_checks: u64,
-}
-
-/// Median, quartiles and 95th percentile (nearest rank on the sorted values).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Quantiles {
-    pub median: f64,
-    pub q1: f64,
-    pub q3: f64,
-    pub p95: f64,
-}
-
-impl Quantiles {
-    pub fn of(values: &[f64]) -> Option<Self> {
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-        Some(Self { median: q(0.5), q1: q(0.25), q3: q(0.75), p95: q(0.95) })
-    }
 }
 
 /// One planner at one deviation length.
@@ -68,7 +58,8 @@ pub struct PlannerStats {
 
 impl PlannerStats {
     fn of(runs: &[&Run], budget_ms: f64) -> Self {
-        let censored: Vec<f64> = runs.iter().map(|r| if r.success { r.time_ms } else { r.time_ms.max(budget_ms) }).collect();
+        let censored: Vec<f64> =
+            runs.iter().map(|r| if r.success { r.time_ms } else { r.time_ms.max(budget_ms) }).collect();
         let ok: Vec<f64> = runs.iter().filter(|r| r.success).map(|r| r.time_ms).collect();
         let search: Vec<f64> = runs
             .iter()
@@ -78,7 +69,11 @@ impl PlannerStats {
         Self {
             runs: runs.len(),
             success_rate: if runs.is_empty() { 0.0 } else { ok.len() as f64 / runs.len() as f64 },
-            solved_without_search: if runs.is_empty() { 0.0 } else { runs.iter().filter(|r| r.success && r.iterations == 0).count() as f64 / runs.len() as f64 },
+            solved_without_search: if runs.is_empty() {
+                0.0
+            } else {
+                runs.iter().filter(|r| r.success && r.iterations == 0).count() as f64 / runs.len() as f64
+            },
             time_ms: Quantiles::of(&censored),
             time_ms_successful: Quantiles::of(&ok),
             search_ms: Quantiles::of(&search),
@@ -141,8 +136,8 @@ pub fn compare(runs: &[Run], budget_ms: f64) -> Vec<Comparison> {
 }
 
 fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison {
-    let by = |name: &str| -> Vec<&Run> { runs.iter().copied().filter(|r| r.planner == name).collect() };
-    let (rrt, guided) = (by("rrt"), by("guided"));
+    let by = |planner: Planner| -> Vec<&Run> { runs.iter().copied().filter(|r| r.planner == planner).collect() };
+    let (rrt, guided) = (by(Planner::Rrt), by(Planner::Guided));
     let cases: std::collections::BTreeSet<usize> = runs.iter().map(|r| r.case).collect();
     let rrt_stats = PlannerStats::of(&rrt, budget_ms);
     let guided_stats = PlannerStats::of(&guided, budget_ms);
@@ -160,15 +155,14 @@ fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison 
 
 /// Both planners on the cases whose plain-RRT median time is at or above the `quantile`
 /// of those medians.
-fn slowest(rrt: &[&Run], guided: &[&Run], budget_ms: f64, quantile: f64) -> Option<Slowest> {
+fn slowest(rrt: &[&Run], guided: &[&Run], budget_ms: f64, cut_at: f64) -> Option<Slowest> {
     let mut per_case: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
     for r in rrt {
         per_case.entry(r.case).or_default().push(if r.success { r.time_ms } else { r.time_ms.max(budget_ms) });
     }
-    let medians: BTreeMap<usize, f64> = per_case.iter().filter_map(|(&c, t)| Some((c, Quantiles::of(t)?.median))).collect();
-    let mut sorted: Vec<f64> = medians.values().copied().collect();
-    sorted.sort_by(f64::total_cmp);
-    let cut = *sorted.get(((sorted.len().max(1) - 1) as f64 * quantile).round() as usize)?;
+    let medians: BTreeMap<usize, f64> =
+        per_case.iter().filter_map(|(&c, t)| Some((c, Quantiles::of(t)?.median))).collect();
+    let cut = quantile(&sorted_finite(medians.values().copied()), cut_at)?;
     let slow: std::collections::BTreeSet<usize> = medians.iter().filter(|(_, m)| **m >= cut).map(|(&c, _)| c).collect();
     let slow_rrt: Vec<&Run> = rrt.iter().copied().filter(|r| slow.contains(&r.case)).collect();
     let slow_guided: Vec<&Run> = guided.iter().copied().filter(|r| slow.contains(&r.case)).collect();
@@ -196,10 +190,16 @@ impl AngularError {
     pub fn of(pairs: &[(Vec<f64>, Vec<f64>)]) -> Option<Self> {
         let errors: Vec<f64> = pairs
             .iter()
-            .flat_map(|(pred, label)| pred.iter().zip(label).skip(1).map(|(p, l)| crate::system::wrap_angle(p - l).abs().to_degrees()))
+            .flat_map(|(pred, label)| {
+                pred.iter().zip(label).skip(1).map(|(p, l)| tandem_core::system::wrap_angle(p - l).abs().to_degrees())
+            })
             .collect();
         let q = Quantiles::of(&errors)?;
-        Some(Self { vertices: errors.len(), mean_deg: errors.iter().sum::<f64>() / errors.len() as f64, median_deg: q.median })
+        Some(Self {
+            vertices: errors.len(),
+            mean_deg: errors.iter().sum::<f64>() / errors.len() as f64,
+            median_deg: q.median,
+        })
     }
 }
 
@@ -208,15 +208,36 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
-    fn run(case: usize, planner: &'static str, success: bool, time_ms: f64) -> Run {
-        Run { case, length: 2, seed: 0, planner, success, time_ms, inference_ms: None, iterations: 1, collision_checks: 1 }
+    fn run(case: usize, planner: &str, success: bool, time_ms: f64) -> Run {
+        let planner = planner.parse().unwrap();
+        Run {
+            case,
+            length: 2,
+            seed: 0,
+            planner,
+            success,
+            time_ms,
+            inference_ms: None,
+            iterations: 1,
+            collision_checks: 1,
+        }
     }
 
     #[test]
     fn failures_count_as_the_budget_and_the_slowest_half_is_plain_rrts() {
         // Plain RRT: fast on cases 0, 1, slow on 2, 3. Guided: 1 ms everywhere but fails on case 3.
-        let mut runs = vec![run(0, "rrt", true, 0.1), run(1, "rrt", true, 0.2), run(2, "rrt", true, 8.0), run(3, "rrt", true, 20.0)];
-        runs.extend([run(0, "guided", true, 1.0), run(1, "guided", true, 1.0), run(2, "guided", true, 1.0), run(3, "guided", false, 5.0)]);
+        let mut runs = vec![
+            run(0, "rrt", true, 0.1),
+            run(1, "rrt", true, 0.2),
+            run(2, "rrt", true, 8.0),
+            run(3, "rrt", true, 20.0),
+        ];
+        runs.extend([
+            run(0, "guided", true, 1.0),
+            run(1, "guided", true, 1.0),
+            run(2, "guided", true, 1.0),
+            run(3, "guided", false, 5.0),
+        ]);
         let all = compare(&runs, 100.0);
         assert_eq!(all.len(), 2, "length 2 and all lengths");
         let c = &all[0];
@@ -233,6 +254,8 @@ mod tests {
     fn angular_error_skips_the_first_vertex_and_wraps() {
         let e = AngularError::of(&[(vec![0.0, 0.1, 3.1], vec![1.0, 0.0, -3.1])]).unwrap();
         assert_eq!(e.vertices, 2);
-        assert!((e.mean_deg - (0.1f64.to_degrees() + (2.0 * std::f64::consts::PI - 6.2).to_degrees()) / 2.0).abs() < 1e-9);
+        assert!(
+            (e.mean_deg - (0.1f64.to_degrees() + (2.0 * std::f64::consts::PI - 6.2).to_degrees()) / 2.0).abs() < 1e-9
+        );
     }
 }

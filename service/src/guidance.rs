@@ -2,11 +2,11 @@
 //! [`Deviation`] and hands its prediction to the guided planner as plain θ values. The
 //! models crate knows no map type and the planner no tensor; this module joins them.
 
-use crate::deviation::Deviation;
-use crate::map::Map;
-use crate::planner::Predictor;
 use nalgebra::Point2;
 use std::path::Path;
+use tandem_core::deviation::Deviation;
+use tandem_core::map::Map;
+use tandem_core::planner::Predictor;
 use tandem_models::{GuidanceModel, InputConventions, ModelError, egocentric_image};
 
 /// Where the shipped model lives in the source tree (and how errors and plans name it).
@@ -38,13 +38,13 @@ pub fn local_image(map: &Map, deviation: &Deviation, conventions: &InputConventi
         let (ix, iy) = map.cell_of(Point2::new(x, y));
         if map.blocked(ix, iy) { 1.0 } else { 0.0 }
     };
-    let start = deviation.path.start();
-    egocentric_image(&occupancy, [start.x, start.y], deviation.theta0, conventions)
+    let start = deviation.path().start();
+    egocentric_image(&occupancy, [start.x, start.y], deviation.theta0(), conventions)
 }
 
 /// The human path as the model takes it: world-frame pairs.
 fn path_pairs(deviation: &Deviation) -> Vec<[f64; 2]> {
-    deviation.path.points().iter().map(|p| [p.x, p.y]).collect()
+    deviation.path().points().iter().map(|p| [p.x, p.y]).collect()
 }
 
 /// GuidanceNet on one map: what the guided planner calls once per deviation.
@@ -58,7 +58,7 @@ impl NetPredictor<'_> {
     /// θ̂ at each path vertex (world frame, unwrapped, θ̂(0) = θ0).
     pub fn predict_thetas(&self, deviation: &Deviation) -> Result<Vec<f64>, ModelError> {
         let image = local_image(self.map, deviation, self.model.conventions());
-        self.model.predict(&image, deviation.theta0, &path_pairs(deviation))
+        self.model.predict(&image, deviation.theta0(), &path_pairs(deviation))
     }
 }
 

@@ -29,8 +29,14 @@ pub fn fig2_svg(comparisons: &[Comparison], title: &str, subtitle: &str) -> Stri
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="13">"#
     );
     let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(svg, r#"<text x="{}" y="22" font-size="16" text-anchor="middle">{}</text>"#, width / 2.0, xml(title));
-    let _ = writeln!(svg, r##"<text x="{}" y="42" fill="#555" text-anchor="middle">{}</text>"##, width / 2.0, xml(subtitle));
+    let _ =
+        writeln!(svg, r#"<text x="{}" y="22" font-size="16" text-anchor="middle">{}</text>"#, width / 2.0, xml(title));
+    let _ = writeln!(
+        svg,
+        r##"<text x="{}" y="42" fill="#555" text-anchor="middle">{}</text>"##,
+        width / 2.0,
+        xml(subtitle)
+    );
     let lengths: Vec<f64> = rows.iter().filter_map(|c| c.length).map(f64::from).collect();
     let (x_min, x_max) = match (lengths.first(), lengths.last()) {
         (Some(&a), Some(&b)) => (a - 0.5, b + 0.5),
@@ -51,15 +57,29 @@ fn time_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max):
         .collect();
     let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = values.iter().copied().fold(0.0, f64::max);
-    let (d_lo, d_hi) = if values.is_empty() { (-1.0, 2.0) } else { (lo.log10().floor(), hi.log10().ceil().max(lo.log10().floor() + 1.0)) };
+    let (d_lo, d_hi) = if values.is_empty() {
+        (-1.0, 2.0)
+    } else {
+        (lo.log10().floor(), hi.log10().ceil().max(lo.log10().floor() + 1.0))
+    };
     let x = |v: f64| left + (v - x_min) / (x_max - x_min) * PANEL_W;
     let y = |v: f64| MARGIN_T + PANEL_H - (v.max(1e-9).log10() - d_lo) / (d_hi - d_lo) * PANEL_H;
     frame(svg, left, "deviation length (m)", "time to a valid plan (ms, log scale)");
     for d in (d_lo as i32)..=(d_hi as i32) {
         let v = 10f64.powi(d);
         let yy = y(v);
-        let _ = writeln!(svg, r##"<line x1="{left}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="#ddd"/>"##, left + PANEL_W);
-        let _ = writeln!(svg, r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#, left - 6.0, yy + 4.0, tick_label(v));
+        let _ = writeln!(
+            svg,
+            r##"<line x1="{left}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="#ddd"/>"##,
+            left + PANEL_W
+        );
+        let _ = writeln!(
+            svg,
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
+            left - 6.0,
+            yy + 4.0,
+            tick_label(v)
+        );
     }
     x_ticks(svg, rows, &x);
     for (_, color, get, dx) in SERIES {
@@ -68,14 +88,24 @@ fn time_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max):
             .filter_map(|c| {
                 let q = get(c).time_ms?;
                 let xx = x(f64::from(c.length?) + dx);
-                let _ = writeln!(svg, r#"<line x1="{xx:.1}" y1="{:.1}" x2="{xx:.1}" y2="{:.1}" stroke="{color}" stroke-width="2"/>"#, y(q.q1), y(q.q3));
+                let _ = writeln!(
+                    svg,
+                    r#"<line x1="{xx:.1}" y1="{:.1}" x2="{xx:.1}" y2="{:.1}" stroke="{color}" stroke-width="2"/>"#,
+                    y(q.q1),
+                    y(q.q3)
+                );
                 Some((xx, y(q.median)))
             })
             .collect();
         series(svg, &pts, color);
     }
     legend(svg, left + 12.0, MARGIN_T + 14.0);
-    let _ = writeln!(svg, r##"<text x="{:.1}" y="{:.1}" fill="#555" font-size="11">bars: interquartile range; no plan within the budget counts as the budget</text>"##, left + 12.0, MARGIN_T + PANEL_H - 8.0);
+    let _ = writeln!(
+        svg,
+        r##"<text x="{:.1}" y="{:.1}" fill="#555" font-size="11">bars: interquartile range; no plan within the budget counts as the budget</text>"##,
+        left + 12.0,
+        MARGIN_T + PANEL_H - 8.0
+    );
 }
 
 fn success_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max): (f64, f64)) {
@@ -86,28 +116,53 @@ fn success_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_ma
     for k in 0..=5 {
         let v = f64::from(k) * 0.2;
         let yy = y(v);
-        let _ = writeln!(svg, r##"<line x1="{left}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="#ddd"/>"##, left + PANEL_W);
-        let _ = writeln!(svg, r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{:.0} %</text>"#, left - 6.0, yy + 4.0, v * 100.0);
+        let _ = writeln!(
+            svg,
+            r##"<line x1="{left}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="#ddd"/>"##,
+            left + PANEL_W
+        );
+        let _ = writeln!(
+            svg,
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{:.0} %</text>"#,
+            left - 6.0,
+            yy + 4.0,
+            v * 100.0
+        );
     }
     x_ticks(svg, rows, &x);
     for (_, color, get, dx) in SERIES {
-        let pts: Vec<(f64, f64)> = rows.iter().filter_map(|c| Some((x(f64::from(c.length?) + dx), y(get(c).success_rate)))).collect();
+        let pts: Vec<(f64, f64)> =
+            rows.iter().filter_map(|c| Some((x(f64::from(c.length?) + dx), y(get(c).success_rate)))).collect();
         series(svg, &pts, color);
     }
 }
 
 fn frame(svg: &mut String, left: f64, x_label: &str, y_label: &str) {
-    let _ = writeln!(svg, r#"<rect x="{left}" y="{MARGIN_T}" width="{PANEL_W}" height="{PANEL_H}" fill="none" stroke="black"/>"#);
-    let _ = writeln!(svg, r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#, left + PANEL_W / 2.0, MARGIN_T + PANEL_H + 40.0, xml(x_label));
+    let _ = writeln!(
+        svg,
+        r#"<rect x="{left}" y="{MARGIN_T}" width="{PANEL_W}" height="{PANEL_H}" fill="none" stroke="black"/>"#
+    );
+    let _ = writeln!(
+        svg,
+        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+        left + PANEL_W / 2.0,
+        MARGIN_T + PANEL_H + 40.0,
+        xml(x_label)
+    );
     let (yx, yy) = (left - 48.0, MARGIN_T + PANEL_H / 2.0);
-    let _ = writeln!(svg, r#"<text x="{yx:.1}" y="{yy:.1}" text-anchor="middle" transform="rotate(-90 {yx:.1} {yy:.1})">{}</text>"#, xml(y_label));
+    let _ = writeln!(
+        svg,
+        r#"<text x="{yx:.1}" y="{yy:.1}" text-anchor="middle" transform="rotate(-90 {yx:.1} {yy:.1})">{}</text>"#,
+        xml(y_label)
+    );
 }
 
 fn x_ticks(svg: &mut String, rows: &[&Comparison], x: &dyn Fn(f64) -> f64) {
     for c in rows {
         let Some(l) = c.length else { continue };
         let xx = x(f64::from(l));
-        let _ = writeln!(svg, r#"<text x="{xx:.1}" y="{:.1}" text-anchor="middle">{l}</text>"#, MARGIN_T + PANEL_H + 18.0);
+        let _ =
+            writeln!(svg, r#"<text x="{xx:.1}" y="{:.1}" text-anchor="middle">{l}</text>"#, MARGIN_T + PANEL_H + 18.0);
     }
 }
 
@@ -122,7 +177,11 @@ fn series(svg: &mut String, pts: &[(f64, f64)], color: &str) {
 fn legend(svg: &mut String, x: f64, y: f64) {
     for (k, (name, color, _, _)) in SERIES.iter().enumerate() {
         let yy = y + k as f64 * 18.0;
-        let _ = writeln!(svg, r#"<line x1="{x:.1}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="{color}" stroke-width="3"/>"#, x + 22.0);
+        let _ = writeln!(
+            svg,
+            r#"<line x1="{x:.1}" y1="{yy:.1}" x2="{:.1}" y2="{yy:.1}" stroke="{color}" stroke-width="3"/>"#,
+            x + 22.0
+        );
         let _ = writeln!(svg, r#"<text x="{:.1}" y="{:.1}">{}</text>"#, x + 28.0, yy + 4.0, xml(name));
     }
 }

@@ -1,14 +1,14 @@
 //! Pictures of plans: the local map, the human path, the footprint along the plan and the
 //! robot path, drawn once as SVG and rasterised to PNG with resvg when asked for one.
 
-use crate::deviation::Deviation;
-use crate::map::{CellState, Map};
-use crate::record::PlanRecord;
-use crate::system::Configuration;
 use base64::Engine;
 use nalgebra::{Point2, Vector2};
 use std::fmt::Write;
 use std::path::Path;
+use tandem_core::deviation::Deviation;
+use tandem_core::map::{CellState, Map};
+use tandem_core::record::PlanRecord;
+use tandem_core::system::Configuration;
 
 /// Layout of a picture.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,7 +53,10 @@ pub fn render_svg(plans: &[(&PlanRecord, &Map)], options: &RenderOptions) -> Res
     let (pw, ph) = (options.panel_px, options.panel_px + title_px);
     let (w, h) = (pw * cols as f64, ph * rows as f64);
     let mut svg = String::new();
-    let _ = writeln!(svg, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Arial, sans-serif">"#);
+    let _ = writeln!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Arial, sans-serif">"#
+    );
     let _ = writeln!(svg, r##"<rect width="{w}" height="{h}" fill="#ffffff"/>"##);
     for (i, (record, map)) in plans.iter().enumerate() {
         let (x, y) = ((i % cols) as f64 * pw, (i / cols) as f64 * ph);
@@ -123,43 +126,83 @@ fn draw_panel(svg: &mut String, record: &PlanRecord, map: &Map, options: &Render
     let time = record.stats.time_ms;
     let case = record.case.map(|c| format!("case {c} · ")).unwrap_or_default();
     let reason = record.reason.as_deref().map(|r| format!(" — {r}")).unwrap_or_default();
-    let _ = writeln!(svg, r##"<text x="8" y="19" font-size="14" fill="#222">{case}{} · {} · {time:.2} ms{}</text>"##, record.status.name(), xml(&record.planner), xml(&reason));
+    let _ = writeln!(
+        svg,
+        r##"<text x="8" y="19" font-size="14" fill="#222">{case}{} · {} · {time:.2} ms{}</text>"##,
+        record.status.name(),
+        xml(record.planner.map_or("none", |p| p.name())),
+        xml(&reason)
+    );
 
     if let Some((href, window)) = map_image(map, center, side) {
         // Place the image where its cells really are (the crop snaps to the map's cells).
         let (wx, wy) = window.size_m();
         let o = window.origin();
         let (ix, iy) = to_px([o.x, o.y + wy]);
-        let _ = writeln!(svg, r#"<svg x="0" y="{title_px}" width="{p}" height="{p}" viewBox="0 {title_px} {p} {p}"><image x="{ix:.2}" y="{iy:.2}" width="{iw:.2}" height="{ih:.2}" preserveAspectRatio="none" style="image-rendering:pixelated" href="data:image/png;base64,{href}"/></svg>"#, p = options.panel_px, iw = wx * scale, ih = wy * scale);
+        let _ = writeln!(
+            svg,
+            r#"<svg x="0" y="{title_px}" width="{p}" height="{p}" viewBox="0 {title_px} {p} {p}"><image x="{ix:.2}" y="{iy:.2}" width="{iw:.2}" height="{ih:.2}" preserveAspectRatio="none" style="image-rendering:pixelated" href="data:image/png;base64,{href}"/></svg>"#,
+            p = options.panel_px,
+            iw = wx * scale,
+            ih = wy * scale
+        );
     }
-    let _ = writeln!(svg, r##"<rect x="0" y="{title_px}" width="{0}" height="{0}" fill="none" stroke="#888"/>"##, options.panel_px);
+    let _ = writeln!(
+        svg,
+        r##"<rect x="0" y="{title_px}" width="{0}" height="{0}" fill="none" stroke="#888"/>"##,
+        options.panel_px
+    );
 
     // Footprints along the plan: faint every 0.25 m of s, solid at waypoints.
-    if let (true, Ok(dev)) = (record.status.has_plan(), Deviation::from_pairs(record.theta0, &record.human_path)) {
-        let length = dev.path.length();
+    if let (true, Ok(dev)) = (record.status.is_usable(), Deviation::from_pairs(record.theta0, &record.human_path)) {
+        let length = dev.path().length();
         let steps = (length / 0.25).ceil().max(1.0) as usize;
         let theta_at = |s: f64| interpolate(&record.waypoints, s);
         for i in 0..=steps {
             let s = length * i as f64 / steps as f64;
-            footprint(svg, record, &Configuration::new(dev.path.point_at(s), theta_at(s)), &to_px, scale, 0.18, "#f39c12");
+            footprint(
+                svg,
+                record,
+                &Configuration::new(dev.path().point_at(s), theta_at(s)),
+                &to_px,
+                scale,
+                0.18,
+                "#f39c12",
+            );
         }
         for w in &record.waypoints {
-            footprint(svg, record, &Configuration::new(dev.path.point_at(w[0]), w[1]), &to_px, scale, 0.0, "#e67e22");
+            footprint(svg, record, &Configuration::new(dev.path().point_at(w[0]), w[1]), &to_px, scale, 0.0, "#e67e22");
         }
     } else if let Some(p0) = record.human_path.first().filter(|_| record.theta0.is_finite()) {
-        footprint(svg, record, &Configuration::new(Point2::new(p0[0], p0[1]), record.theta0), &to_px, scale, 0.25, "#c0392b");
+        footprint(
+            svg,
+            record,
+            &Configuration::new(Point2::new(p0[0], p0[1]), record.theta0),
+            &to_px,
+            scale,
+            0.25,
+            "#c0392b",
+        );
     }
     polyline(svg, &record.robot_path, &to_px, "#d62728", 2.5);
     polyline(svg, &record.human_path, &to_px, "#1f77b4", 3.0);
     for (i, p) in record.human_path.iter().enumerate() {
         let (x, y) = to_px(*p);
         let fill = if i == 0 { "#ffffff" } else { "#1f77b4" };
-        let _ = writeln!(svg, r##"<circle cx="{x:.1}" cy="{y:.1}" r="4" fill="{fill}" stroke="#1f77b4" stroke-width="2"/>"##);
+        let _ = writeln!(
+            svg,
+            r##"<circle cx="{x:.1}" cy="{y:.1}" r="4" fill="{fill}" stroke="#1f77b4" stroke-width="2"/>"##
+        );
     }
     let legend = [("#1f77b4", "human path"), ("#d62728", "robot path"), ("#e67e22", "footprint at waypoints")];
     for (i, (color, label)) in legend.iter().enumerate() {
         let y = title_px + options.panel_px - 12.0 - 16.0 * (legend.len() - 1 - i) as f64;
-        let _ = writeln!(svg, r##"<rect x="8" y="{:.1}" width="12" height="4" fill="{color}"/><text x="26" y="{:.1}" font-size="11" fill="#222" stroke="#fff" stroke-width="3" paint-order="stroke">{label}</text>"##, y - 4.0, y);
+        let _ = writeln!(
+            svg,
+            r##"<rect x="8" y="{:.1}" width="12" height="4" fill="{color}"/><text x="26" y="{:.1}" font-size="11" fill="#222" stroke="#fff" stroke-width="3" paint-order="stroke">{label}</text>"##,
+            y - 4.0,
+            y
+        );
     }
 }
 
@@ -173,7 +216,15 @@ fn interpolate(waypoints: &[[f64; 2]], s: f64) -> f64 {
     }
 }
 
-fn footprint(svg: &mut String, record: &PlanRecord, q: &Configuration, to_px: &dyn Fn([f64; 2]) -> (f64, f64), scale: f64, fill_opacity: f64, color: &str) {
+fn footprint(
+    svg: &mut String,
+    record: &PlanRecord,
+    q: &Configuration,
+    to_px: &dyn Fn([f64; 2]) -> (f64, f64),
+    scale: f64,
+    fill_opacity: f64,
+    color: &str,
+) {
     let sys = &record.system;
     let dir = q.heading();
     let normal = Vector2::new(-dir.y, dir.x);
@@ -185,7 +236,9 @@ fn footprint(svg: &mut String, record: &PlanRecord, q: &Configuration, to_px: &d
         format!("{x:.1},{y:.1}")
     });
     let stroke_opacity = if fill_opacity > 0.0 { 0.35 } else { 1.0 };
-    let style = format!(r#"fill="{color}" fill-opacity="{fill_opacity}" stroke="{color}" stroke-opacity="{stroke_opacity}" stroke-width="1.2""#);
+    let style = format!(
+        r#"fill="{color}" fill-opacity="{fill_opacity}" stroke="{color}" stroke-opacity="{stroke_opacity}" stroke-width="1.2""#
+    );
     let _ = writeln!(svg, r#"<polygon points="{}" {style}/>"#, corners.join(" "));
     for (p, r) in [(q.human, sys.human_radius), (q.robot(sys), sys.robot_radius)] {
         let (x, y) = to_px([p.x, p.y]);
@@ -197,8 +250,18 @@ fn polyline(svg: &mut String, pts: &[[f64; 2]], to_px: &dyn Fn([f64; 2]) -> (f64
     if pts.len() < 2 {
         return;
     }
-    let points: Vec<String> = pts.iter().map(|p| { let (x, y) = to_px(*p); format!("{x:.1},{y:.1}") }).collect();
-    let _ = writeln!(svg, r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="{width}" stroke-linejoin="round"/>"#, points.join(" "));
+    let points: Vec<String> = pts
+        .iter()
+        .map(|p| {
+            let (x, y) = to_px(*p);
+            format!("{x:.1},{y:.1}")
+        })
+        .collect();
+    let _ = writeln!(
+        svg,
+        r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="{width}" stroke-linejoin="round"/>"#,
+        points.join(" ")
+    );
 }
 
 /// The map window as a base64 PNG (one pixel per cell; free white, occupied black, unknown

@@ -46,10 +46,15 @@ fn generate_sample_plan_and_render_end_to_end() {
     let p = |name: &str| dir.path().join(name).display().to_string();
     assert!(tandem(&["map", "generate", "--seed", "3", "--out", &p("office.yaml")]).status.success());
     assert!(Path::new(&p("office.pgm")).exists());
-    assert!(tandem(&["cases", "--map", &p("office.yaml"), "--n", "6", "--seed", "2", "--out", &p("cases.json")]).status.success());
+    assert!(
+        tandem(&["cases", "--map", &p("office.yaml"), "--n", "6", "--seed", "2", "--out", &p("cases.json")])
+            .status
+            .success()
+    );
 
     // Append a malformed case: it must come back as one bad_request plan, in order.
-    let mut cases: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p("cases.json")).unwrap()).unwrap();
+    let mut cases: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(p("cases.json")).unwrap()).unwrap();
     cases["cases"].as_array_mut().unwrap().push(serde_json::json!({"theta0": "north", "human_path": []}));
     std::fs::write(p("cases.json"), cases.to_string()).unwrap();
 
@@ -113,14 +118,17 @@ fn dataset_train_plan_and_eval_end_to_end() {
     parts.extend(shard_files(&dir.path().join("part1")));
     parts.sort();
     assert_eq!(full, parts, "the shards together are the full run");
-    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("full/manifest.json")).unwrap()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("full/manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["label_planner"], "lattice");
     assert_eq!(manifest["maps"].as_array().unwrap().len(), 3);
 
     // Training on the shards reads them as one; validation is the last building.
-    let out = run_ok(&["train", "--data", &p("part0"), &p("part1"), "--out", &p("model"), "--epochs", "2", "--seed", "3"]);
+    let out =
+        run_ok(&["train", "--data", &p("part0"), &p("part1"), "--out", &p("model"), "--epochs", "2", "--seed", "3"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("generated:seed=103"));
-    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("model/model.json")).unwrap()).unwrap();
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("model/model.json")).unwrap()).unwrap();
     assert_eq!(card["training"]["validation_maps"][0], "generated:seed=103");
     assert!(card["training"]["command"].as_str().unwrap().contains("train"));
     assert!(card["val_error_deg"].as_f64().unwrap().is_finite());
@@ -145,8 +153,23 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert!(err.contains("model.safetensors") && err.contains("corrupt"), "{err}");
 
     // Evaluation on a building the model never saw: statistics, every plan, the figure.
-    run_ok(&["eval", "--model", &p("model"), "--test-maps", "generated:seed=9", "--n", "6", "--seeds", "2", "--out", &p("results.json"), "--plot", &p("fig2.svg")]);
-    let results: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
+    run_ok(&[
+        "eval",
+        "--model",
+        &p("model"),
+        "--test-maps",
+        "generated:seed=9",
+        "--n",
+        "6",
+        "--seeds",
+        "2",
+        "--out",
+        &p("results.json"),
+        "--plot",
+        &p("fig2.svg"),
+    ]);
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
     let comparisons = results["comparisons"].as_array().unwrap();
     assert!(comparisons.iter().any(|c| c["length"].is_null()), "an all-lengths entry");
     let plans = results["plans"].as_array().unwrap();
@@ -157,7 +180,19 @@ fn dataset_train_plan_and_eval_end_to_end() {
     }
     assert!(std::fs::read_to_string(dir.path().join("fig2.svg")).unwrap().starts_with("<svg"));
     // Testing on a training building is refused.
-    let out = tandem(&["eval", "--model", &p("model"), "--test-maps", "generated:seed=101", "--n", "2", "--out", &p("r2.json"), "--plot", &p("f2.svg")]);
+    let out = tandem(&[
+        "eval",
+        "--model",
+        &p("model"),
+        "--test-maps",
+        "generated:seed=101",
+        "--n",
+        "2",
+        "--out",
+        &p("r2.json"),
+        "--plot",
+        &p("f2.svg"),
+    ]);
     assert!(!out.status.success());
 }
 

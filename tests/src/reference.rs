@@ -6,8 +6,8 @@
 //! turn-rate bound, and a fine sweep — no footprint point moving more than `sweep` (5 mm)
 //! between samples — finds only free configurations.
 
-use tandem::map::Map;
-use tandem::system::SystemParams;
+use tandem_core::map::Map;
+use tandem_core::system::SystemParams;
 
 /// Tolerance on equalities of s and θ (floating point).
 const EPS: f64 = 1e-9;
@@ -43,7 +43,8 @@ impl<'a> ReferenceChecker<'a> {
         let (c, sn) = (theta.cos(), theta.sin());
         let robot = (x + s.pivot_distance * c, y + s.pivot_distance * sn);
         let mid = (x + 0.5 * s.pivot_distance * c, y + 0.5 * s.pivot_distance * sn);
-        let disc_hits = |cx: f64, cy: f64, r: f64| self.blocking_cells_near(cx, cy, r).any(|sq| disc_meets_square(cx, cy, r, &sq));
+        let disc_hits =
+            |cx: f64, cy: f64, r: f64| self.blocking_cells_near(cx, cy, r).any(|sq| disc_meets_square(cx, cy, r, &sq));
         if disc_hits(x, y, s.human_radius) || disc_hits(robot.0, robot.1, s.robot_radius) {
             return false;
         }
@@ -63,8 +64,9 @@ impl<'a> ReferenceChecker<'a> {
         let hi_y = ((y + r - o.y) / res).floor() as i64 + 1;
         (lo_y..=hi_y).flat_map(move |iy| {
             (lo_x..=hi_x).filter_map(move |ix| {
-                let inside = ix >= 0 && iy >= 0 && (ix as usize) < self.map.width() && (iy as usize) < self.map.height();
-                let blocks = !inside || self.map.cell(ix, iy) != tandem::map::CellState::Free;
+                let inside =
+                    ix >= 0 && iy >= 0 && (ix as usize) < self.map.width() && (iy as usize) < self.map.height();
+                let blocks = !inside || self.map.cell(ix, iy) != tandem_core::map::CellState::Free;
                 blocks.then(|| {
                     let x0 = o.x + ix as f64 * res;
                     let y0 = o.y + iy as f64 * res;
@@ -150,12 +152,16 @@ fn rect_meets_square(rect: &Rect, sq: &Square) -> bool {
     let (vx, vy) = (-rect.uy, rect.ux);
     let rect_corners: Vec<(f64, f64)> = [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)]
         .iter()
-        .map(|(a, b)| (rect.cx + a * rect.hl * rect.ux + b * rect.hw * vx, rect.cy + a * rect.hl * rect.uy + b * rect.hw * vy))
+        .map(|(a, b)| {
+            (rect.cx + a * rect.hl * rect.ux + b * rect.hw * vx, rect.cy + a * rect.hl * rect.uy + b * rect.hw * vy)
+        })
         .collect();
     let square_corners = [(sq.x0, sq.y0), (sq.x1, sq.y0), (sq.x0, sq.y1), (sq.x1, sq.y1)];
     for (ax, ay) in [(1.0, 0.0), (0.0, 1.0), (rect.ux, rect.uy), (vx, vy)] {
         let project = |pts: &[(f64, f64)]| {
-            pts.iter().map(|(x, y)| x * ax + y * ay).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+            pts.iter()
+                .map(|(x, y)| x * ax + y * ay)
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
         };
         let (a_lo, a_hi) = project(&rect_corners);
         let (b_lo, b_hi) = project(&square_corners);

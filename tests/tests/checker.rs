@@ -5,9 +5,9 @@
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
-use tandem::collision::{CheckerOptions, CollisionChecker};
-use tandem::map::Map;
-use tandem::system::{Configuration, SystemParams};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::map::Map;
+use tandem_core::system::{Configuration, SystemParams};
 use tandem_tests::reference::ReferenceChecker;
 
 /// Random configurations with the human near a free cell (uniform configurations on real
@@ -16,7 +16,7 @@ fn fast_never_frees_a_blocked_configuration(map: &Map, cases: u32, name: &str) {
     let system = SystemParams::default();
     let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
     let reference = ReferenceChecker::new(map, system);
-    let free = tandem::cases::free_cells(map);
+    let free = tandem_core::cases::free_cells(map);
     let res = map.resolution();
     let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
     let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI);
@@ -42,8 +42,8 @@ fn fast_never_frees_a_blocked_configuration(map: &Map, cases: u32, name: &str) {
 #[test]
 fn on_generated_floor_plans() {
     for seed in 0..3 {
-        let opts = tandem::map::generate::FloorPlanOptions { noise: 0.5 * seed as f64, ..Default::default() };
-        let map = tandem::map::generate::generate(seed, &opts).unwrap();
+        let opts = tandem_core::map::generate::FloorPlanOptions { noise: 0.5 * seed as f64, ..Default::default() };
+        let map = tandem_core::map::generate::generate(seed, &opts).unwrap();
         fast_never_frees_a_blocked_configuration(&map, 3000, &format!("generated seed {seed}"));
     }
 }
@@ -52,7 +52,7 @@ fn on_generated_floor_plans() {
 fn on_every_shared_map() {
     let Some(maps) = tandem_tests::shared_maps() else { return };
     for path in maps {
-        let map = tandem::map::ros::load(&path).unwrap();
+        let map = tandem_core::map::ros::load(&path).unwrap();
         fast_never_frees_a_blocked_configuration(&map, 3000, &path.display().to_string());
     }
 }
@@ -60,9 +60,9 @@ fn on_every_shared_map() {
 /// Configurations a hair away from a wall: where the narrow phase decides.
 #[test]
 fn at_contact_distance_from_a_wall() {
-    let mut map = Map::filled(100, 120, 0.05, nalgebra::Point2::origin(), tandem::map::CellState::Free).unwrap();
+    let mut map = Map::filled(100, 120, 0.05, nalgebra::Point2::origin(), tandem_core::map::CellState::Free).unwrap();
     for i in 0..100 {
-        map.set_cell(i, 100, tandem::map::CellState::Occupied); // wall y ∈ [5.00, 5.05]
+        map.set_cell(i, 100, tandem_core::map::CellState::Occupied); // wall y ∈ [5.00, 5.05]
     }
     let system = SystemParams::default();
     let fast = CollisionChecker::new(&map, &system, &CheckerOptions::default()).unwrap();

@@ -3,10 +3,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use std::path::{Path, PathBuf};
-use tandem::map::ros::{self, MapError};
-use tandem::map::{CellState, Map};
+use tandem_core::map::ros::{self, MapError};
+use tandem_core::map::{CellState, Map};
 
-const GOOD_YAML: &str = "image: m.pgm\nresolution: 0.5\norigin: [-1.0, 2.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n";
+const GOOD_YAML: &str =
+    "image: m.pgm\nresolution: 0.5\norigin: [-1.0, 2.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n";
 
 /// A 3 × 2 image whose top-left pixel is black (occupied), everything else white, except the
 /// middle of the bottom row which is grey (unknown). Asymmetric, so a flip shows.
@@ -52,7 +53,9 @@ fn negate_inverts_the_grey_scale() {
 #[test]
 fn rgb_png_maps_load_like_grey_ones() {
     let dir = tempfile::tempdir().unwrap();
-    let img = image::RgbImage::from_fn(3, 2, |x, y| if (x, y) == (0, 0) { image::Rgb([0, 0, 0]) } else { image::Rgb([254, 254, 254]) });
+    let img = image::RgbImage::from_fn(3, 2, |x, y| {
+        if (x, y) == (0, 0) { image::Rgb([0, 0, 0]) } else { image::Rgb([254, 254, 254]) }
+    });
     img.save(dir.path().join("m.png")).unwrap();
     let path = dir.path().join("m.yaml");
     std::fs::write(&path, GOOD_YAML.replace("m.pgm", "m.png")).unwrap();
@@ -63,7 +66,7 @@ fn rgb_png_maps_load_like_grey_ones() {
 
 #[test]
 fn save_then_load_gives_the_same_map() {
-    let map = tandem::map::generate::generate(5, &Default::default()).unwrap();
+    let map = tandem_core::map::generate::generate(5, &Default::default()).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("office.yaml");
     ros::save(&map, &path).unwrap();
@@ -89,9 +92,14 @@ fn every_defect_is_a_typed_error_naming_the_field() {
     assert_eq!(field_of(load_err(&GOOD_YAML.replace("image: m.pgm\n", ""))), "image");
     assert_eq!(field_of(load_err(&GOOD_YAML.replace("[-1.0, 2.0, 0.0]", "[1.0, 2.0]"))), "origin");
     assert_eq!(field_of(load_err(&GOOD_YAML.replace("negate: 0", "negate: 2"))), "negate");
-    assert_eq!(field_of(load_err(&GOOD_YAML.replace("occupied_thresh: 0.65", "occupied_thresh: 1.5"))), "occupied_thresh");
+    assert_eq!(
+        field_of(load_err(&GOOD_YAML.replace("occupied_thresh: 0.65", "occupied_thresh: 1.5"))),
+        "occupied_thresh"
+    );
     assert_eq!(field_of(load_err(&GOOD_YAML.replace("free_thresh: 0.196", "free_thresh: 0.9"))), "free_thresh");
-    assert!(matches!(load_err(&GOOD_YAML.replace("[-1.0, 2.0, 0.0]", "[-1.0, 2.0, 0.3]")), MapError::UnsupportedYaw { yaw, .. } if yaw == 0.3));
+    assert!(
+        matches!(load_err(&GOOD_YAML.replace("[-1.0, 2.0, 0.0]", "[-1.0, 2.0, 0.3]")), MapError::UnsupportedYaw { yaw, .. } if yaw == 0.3)
+    );
     assert!(matches!(load_err(&format!("{GOOD_YAML}mode: raw\n")), MapError::UnsupportedMode { .. }));
     assert!(matches!(load_err("image: [unclosed"), MapError::Yaml { .. }));
     assert!(matches!(load_err("just a string"), MapError::Yaml { .. }));

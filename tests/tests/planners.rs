@@ -4,32 +4,42 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use nalgebra::Point2;
-use std::time::Duration;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker};
-use tandem::deviation::{Deviation, InputError};
-use tandem::map::{CellState, Map};
-use tandem::planner::{self, Budget, NoPlanReason, PlanOutcome, PlannerKind, PlanningSettings};
-use tandem::system::SystemParams;
+use tandem_core::Planner;
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::deviation::{Deviation, InputError};
+use tandem_core::map::{CellState, Map};
+use tandem_core::planner::{AnyPlanner, NoPlanReason, PlanOutcome, PlanResult, PlannerConfig, Predictor, Search};
+use tandem_core::system::SystemParams;
 use tandem_tests::reference::ReferenceChecker;
 
 /// A generous budget in iterations only: tests never depend on the machine's speed.
-fn settings(kind: PlannerKind, seed: u64) -> PlanningSettings {
-    PlanningSettings {
-        kind,
-        seed,
-        budget: Budget { time: Duration::from_secs(3600), max_iterations: 20_000 },
-        ..Default::default()
-    }
+fn search(seed: u64) -> Search {
+    Search::iterations(20_000).with_seed(seed)
+}
+
+/// `planner` with its default options on one deviation.
+fn plan(checker: &CollisionChecker, dev: &Deviation, planner: Planner, seed: u64) -> PlanResult {
+    plan_with(checker, dev, planner, seed, None)
+}
+
+fn plan_with(
+    checker: &CollisionChecker,
+    dev: &Deviation,
+    planner: Planner,
+    seed: u64,
+    predictor: Option<&dyn Predictor>,
+) -> PlanResult {
+    AnyPlanner::new(checker, &PlannerConfig::default_for(planner), predictor).solve(dev, &search(seed))
 }
 
 fn assert_valid(map: &Map, deviation: &Deviation, outcome: &PlanOutcome, what: &str) {
     let PlanOutcome::Found(plan) = outcome else { return };
     let reference = ReferenceChecker::new(map, SystemParams::default());
-    let path: Vec<[f64; 2]> = deviation.path.points().iter().map(|p| [p.x, p.y]).collect();
+    let path: Vec<[f64; 2]> = deviation.path().points().iter().map(|p| [p.x, p.y]).collect();
     let waypoints: Vec<[f64; 2]> = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
-    if let Err(v) = reference.check_plan(deviation.theta0, &path, &waypoints) {
-        panic!("{what}: invalid plan {v:?}: θ0 {}, path {path:?}, waypoints {waypoints:?}", deviation.theta0);
+    if let Err(v) = reference.check_plan(deviation.theta0(), &path, &waypoints) {
+        panic!("{what}: invalid plan {v:?}: θ0 {}, path {path:?}, waypoints {waypoints:?}", deviation.theta0());
     }
 }
 
@@ -41,8 +51,8 @@ fn plans_are_valid_and_complete(map: &Map, n: usize, seed: u64, name: &str) {
     let (mut feasible, mut solved) = (0, 0);
     for (i, case) in cases.iter().enumerate() {
         let dev = case.deviation().unwrap();
-        let rrt = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, i as u64));
-        let lattice = planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0));
+        let rrt = plan(&checker, &dev, Planner::Rrt, i as u64);
+        let lattice = plan(&checker, &dev, Planner::Lattice, 0);
         assert_valid(map, &dev, &rrt.outcome, &format!("{name} case {i} rrt (seed {i})"));
         assert_valid(map, &dev, &lattice.outcome, &format!("{name} case {i} lattice"));
         if lattice.plan().is_some() {
@@ -56,7 +66,7 @@ fn plans_are_valid_and_complete(map: &Map, n: usize, seed: u64, name: &str) {
 
 #[test]
 fn plans_on_a_generated_floor_plan_are_valid() {
-    let map = tandem::map::generate::default_map();
+    let map = tandem_core::map::generate::default_map();
     plans_are_valid_and_complete(&map, 60, 11, "generated");
 }
 
@@ -64,21 +74,21 @@ fn plans_on_a_generated_floor_plan_are_valid() {
 fn plans_on_every_shared_map_are_valid() {
     let Some(maps) = tandem_tests::shared_maps() else { return };
     for path in maps {
-        let map = tandem::map::ros::load(&path).unwrap();
+        let map = tandem_core::map::ros::load(&path).unwrap();
         plans_are_valid_and_complete(&map, 15, 3, &path.display().to_string());
     }
 }
 
 #[test]
 fn same_seed_same_plan() {
-    let map = tandem::map::generate::default_map();
+    let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
     let cases = sample_cases(&map, &checker, 10, 5, &SamplingOptions::default()).unwrap();
     assert_eq!(cases, sample_cases(&map, &checker, 10, 5, &SamplingOptions::default()).unwrap());
     for case in &cases {
         let dev = case.deviation().unwrap();
-        let a = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, 42));
-        let b = planner::plan(&checker, &dev, &settings(PlannerKind::Rrt, 42));
+        let a = plan(&checker, &dev, Planner::Rrt, 42);
+        let b = plan(&checker, &dev, Planner::Rrt, 42);
         assert_eq!(a.outcome, b.outcome);
         assert_eq!((a.stats.iterations, a.stats.collision_checks), (b.stats.iterations, b.stats.collision_checks));
     }
@@ -97,18 +107,19 @@ fn room_with_wall(gap: bool) -> Map {
     map
 }
 
-fn outcome(map: &Map, theta0: f64, path: &[[f64; 2]], kind: PlannerKind) -> PlanOutcome {
+fn outcome(map: &Map, theta0: f64, path: &[[f64; 2]], planner: Planner) -> PlanOutcome {
     let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
-    planner::plan_raw(&checker, theta0, path, &settings(kind, 0)).outcome
+    plan(&checker, &Deviation::from_pairs(theta0, path).unwrap(), planner, 0).outcome
 }
 
+/// Every planner takes only a validated [`Deviation`]: bad input is refused, typed, before
+/// any planner runs.
 #[test]
 fn bad_inputs_get_typed_outcomes() {
-    let map = room_with_wall(false);
-    for kind in [PlannerKind::Rrt, PlannerKind::Lattice] {
-        let bad = |theta0: f64, path: &[[f64; 2]]| match outcome(&map, theta0, path, kind) {
-            PlanOutcome::BadInput(e) => e,
-            other => panic!("{kind:?}: expected bad input, got {other:?}"),
+    {
+        let bad = |theta0: f64, path: &[[f64; 2]]| match Deviation::from_pairs(theta0, path) {
+            Err(e) => e,
+            Ok(d) => panic!("expected bad input, got {d:?}"),
         };
         assert!(matches!(bad(f64::NAN, &[[2.0, 5.0], [4.0, 5.0]]), InputError::NotFinite { what: "theta0", .. }));
         assert!(matches!(bad(0.0, &[[2.0, 5.0], [f64::INFINITY, 5.0]]), InputError::NotFinite { .. }));
@@ -123,7 +134,7 @@ fn bad_inputs_get_typed_outcomes() {
 #[test]
 fn a_start_in_collision_and_a_path_through_a_wall_are_infeasible() {
     let map = room_with_wall(false);
-    for kind in [PlannerKind::Rrt, PlannerKind::Lattice] {
+    for kind in [Planner::Rrt, Planner::Lattice] {
         // Robot disc inside the wall.
         let start_blocked = outcome(&map, 0.0, &[[8.0, 5.0], [8.0, 7.0]], kind);
         assert_eq!(start_blocked, PlanOutcome::StartInCollision, "{kind:?}");
@@ -147,34 +158,41 @@ fn a_robot_pushed_into_a_wall_faster_than_it_can_turn_has_no_plan() {
         }
     }
     let path = [[2.0, 5.0], [4.0, 5.0]];
-    assert_eq!(outcome(&map, 0.0, &path, PlannerKind::Lattice), PlanOutcome::NoPlan { reason: NoPlanReason::Exhausted });
-    assert_eq!(outcome(&map, 0.0, &path, PlannerKind::Rrt), PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget });
+    assert_eq!(outcome(&map, 0.0, &path, Planner::Lattice), PlanOutcome::NoPlan { reason: NoPlanReason::Exhausted });
+    assert_eq!(outcome(&map, 0.0, &path, Planner::Rrt), PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget });
     // Walking away from the wall is easy.
     let away = [[2.0, 5.0], [0.5, 5.0]];
-    assert!(matches!(outcome(&map, 0.0, &away, PlannerKind::Rrt), PlanOutcome::Found(_)));
+    assert!(matches!(outcome(&map, 0.0, &away, Planner::Rrt), PlanOutcome::Found(_)));
 }
 
 /// Guided RRT stays valid whatever the guidance says: guided by the lattice's own plan, and
 /// guided by a prediction pointing the wrong way.
 #[test]
 fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
-    use tandem::planner::guided::{self, Guidance, GuidedOptions};
-    let map = tandem::map::generate::default_map();
+    use tandem_core::planner::{Guided, GuidedOptions};
+    /// A prediction fixed in advance.
+    struct Fixed(Vec<f64>);
+    impl Predictor for Fixed {
+        fn predict(&self, _: &Deviation) -> Result<Vec<f64>, String> {
+            Ok(self.0.clone())
+        }
+    }
+    let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
     let cases = sample_cases(&map, &checker, 30, 17, &SamplingOptions::default()).unwrap();
     let (mut feasible, mut solved_good) = (0, 0);
     for (i, case) in cases.iter().enumerate() {
         let dev = case.deviation().unwrap();
-        let lattice = planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0));
-        let budget = settings(PlannerKind::Rrt, 0).budget;
-        let wrong = Guidance::new(&dev, vec![dev.theta0 + std::f64::consts::PI; dev.path.points().len()]).unwrap();
-        let bad = guided::plan(&checker, &dev, &wrong, &GuidedOptions::default(), budget, i as u64, std::time::Instant::now(), 0.0);
+        let lattice = plan(&checker, &dev, Planner::Lattice, 0);
+        let wrong = Fixed(vec![dev.theta0() + std::f64::consts::PI; dev.path().points().len()]);
+        let bad = Guided::new(&checker, Some(&wrong), GuidedOptions::default()).solve(&dev, &search(i as u64));
         assert_valid(&map, &dev, &bad.outcome, &format!("case {i} guided wrong"));
-        assert_eq!(bad.stats.inference_ms, Some(0.0));
+        assert!(bad.stats.inference_ms.is_some());
+        assert_eq!((bad.planner, bad.fallback.clone()), (Planner::Guided, None));
         if let Some(plan) = lattice.plan() {
             feasible += 1;
-            let good = Guidance::new(&dev, plan.theta_at_vertices(&dev)).unwrap();
-            let result = guided::plan(&checker, &dev, &good, &GuidedOptions::default(), budget, i as u64, std::time::Instant::now(), 0.0);
+            let good = Fixed(plan.theta_at_vertices(&dev));
+            let result = Guided::new(&checker, Some(&good), GuidedOptions::default()).solve(&dev, &search(i as u64));
             assert_valid(&map, &dev, &result.outcome, &format!("case {i} guided good"));
             solved_good += usize::from(result.plan().is_some());
         }
@@ -184,7 +202,7 @@ fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
 
 #[test]
 fn guidance_must_fit_the_path() {
-    use tandem::planner::guided::{Guidance, GuidanceError};
+    use tandem_core::planner::guided::{Guidance, GuidanceError};
     let dev = Deviation::from_pairs(0.0, &[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]).unwrap();
     assert_eq!(Guidance::new(&dev, vec![0.0; 2]).unwrap_err(), GuidanceError::Length { got: 2, want: 3 });
     assert_eq!(Guidance::new(&dev, vec![0.0, f64::NAN, 0.0]).unwrap_err(), GuidanceError::NotFinite);
@@ -199,9 +217,9 @@ fn guidance_must_fit_the_path() {
 fn guided_plans_with_the_shipped_guidancenet_are_valid() {
     use tandem::guidance::{NetPredictor, default_model};
     let model = default_model().unwrap();
-    let mut maps = vec![("generated:seed=1".to_string(), tandem::map::generate::default_map())];
+    let mut maps = vec![("generated:seed=1".to_string(), tandem_core::map::generate::default_map())];
     for path in tandem_tests::shared_maps().unwrap_or_default() {
-        maps.push((path.display().to_string(), tandem::map::ros::load(&path).unwrap()));
+        maps.push((path.display().to_string(), tandem_core::map::ros::load(&path).unwrap()));
     }
     for (name, map) in &maps {
         let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
@@ -210,11 +228,11 @@ fn guided_plans_with_the_shipped_guidancenet_are_valid() {
         let (mut feasible, mut solved) = (0, 0);
         for (i, case) in cases.iter().enumerate() {
             let dev = case.deviation().unwrap();
-            let result = planner::plan_with(&checker, &dev, &settings(PlannerKind::Guided, i as u64), Some(&predictor));
+            let result = plan_with(&checker, &dev, Planner::Guided, i as u64, Some(&predictor));
             assert_eq!(result.fallback, None, "{name} case {i}: the model predicts");
             assert!(result.stats.inference_ms.is_some_and(|t| t > 0.0 && t <= result.stats.time_ms));
             assert_valid(map, &dev, &result.outcome, &format!("{name} case {i} guided"));
-            if planner::plan(&checker, &dev, &settings(PlannerKind::Lattice, 0)).plan().is_some() {
+            if plan(&checker, &dev, Planner::Lattice, 0).plan().is_some() {
                 feasible += 1;
                 solved += usize::from(result.plan().is_some());
             }
@@ -226,11 +244,12 @@ fn guided_plans_with_the_shipped_guidancenet_are_valid() {
 /// Without a model the guided planner still answers, by plain RRT, and says so.
 #[test]
 fn guided_without_a_model_falls_back_to_plain_rrt_and_says_so() {
-    let map = tandem::map::generate::default_map();
+    let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
     let case = &sample_cases(&map, &checker, 1, 3, &SamplingOptions::default()).unwrap()[0];
     let dev = case.deviation().unwrap();
-    let result = planner::plan(&checker, &dev, &settings(PlannerKind::Guided, 0));
-    assert!(result.fallback.is_some());
+    let result = plan(&checker, &dev, Planner::Guided, 0);
+    assert_eq!(result.fallback, Some(tandem_core::planner::FallbackReason::NoModel));
+    assert_eq!(result.status(), tandem_core::PlanStatus::Fallback);
     assert_valid(&map, &dev, &result.outcome, "fallback");
 }

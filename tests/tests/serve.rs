@@ -6,14 +6,14 @@
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker};
-use tandem::planner::{self, PlannerKind, PlanningSettings};
-use tandem::system::SystemParams;
 use tandem_client::{
-    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, DeviationRequest, ErrorReason, MonoTime, PlanStatus, RequestId,
-    StopReason,
+    BackupPlan, Client, ClientError, DeadlineMonitor, DeviationEvent, DeviationRequest, ErrorReason, MonoTime,
+    PlanStatus, RequestId, StopReason,
 };
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::planner::{Lattice, LatticeOptions};
+use tandem_core::system::SystemParams;
 use tandem_tests::reference::ReferenceChecker;
 
 /// A `tandem serve` child process, killed when dropped.
@@ -61,13 +61,13 @@ impl Drop for Service {
     }
 }
 
-fn checker() -> (tandem::map::Map, CollisionChecker) {
-    let map = tandem::map::generate::default_map();
+fn checker() -> (tandem_core::map::Map, CollisionChecker) {
+    let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
     (map, checker)
 }
 
-fn event(case: &tandem::cases::SampledCase, deadline: Duration) -> DeviationEvent {
+fn event(case: &tandem_core::cases::SampledCase, deadline: Duration) -> DeviationEvent {
     DeviationEvent::new(case.theta0, case.human_path.clone(), MonoTime::after(deadline)).unwrap()
 }
 
@@ -86,10 +86,12 @@ fn plan_retrying(client: &mut Client, make: impl Fn() -> DeviationEvent) -> Back
     }
 }
 
-fn assert_valid(map: &tandem::map::Map, case: &tandem::cases::SampledCase, plan: &BackupPlan) {
+fn assert_valid(map: &tandem_core::map::Map, case: &tandem_core::cases::SampledCase, plan: &BackupPlan) {
     let reference = ReferenceChecker::new(map, SystemParams::default());
     let waypoints: Vec<[f64; 2]> = plan.waypoints.iter().map(|&(s, t)| [s, t]).collect();
-    reference.check_plan(case.theta0, &case.human_path, &waypoints).unwrap_or_else(|v| panic!("invalid plan {v:?} for {case:?}"));
+    reference
+        .check_plan(case.theta0, &case.human_path, &waypoints)
+        .unwrap_or_else(|v| panic!("invalid plan {v:?} for {case:?}"));
 }
 
 #[test]
@@ -125,7 +127,11 @@ fn bad_requests_get_bad_request_and_the_service_keeps_serving() {
         ("infinite point", |r| r.path[1][0] = f64::INFINITY, ErrorReason::NonFinite),
         ("too many points", |r| r.path_len = 65, ErrorReason::PathTooLong),
         ("empty path", |r| r.path_len = 0, ErrorReason::EmptyPath),
-        ("deadline in the past", |r| r.deadline_ns = MonoTime::now().as_nanos() - 1_000_000, ErrorReason::DeadlinePassed),
+        (
+            "deadline in the past",
+            |r| r.deadline_ns = MonoTime::now().as_nanos() - 1_000_000,
+            ErrorReason::DeadlinePassed,
+        ),
     ];
     for (what, fault, reason) in faults {
         let mut request = good;
@@ -137,10 +143,14 @@ fn bad_requests_get_bad_request_and_the_service_keeps_serving() {
         }
     }
     // A start in collision is a well-formed request with no possible plan.
-    let blocked = DeviationEvent::new(0.0, vec![[0.2, 0.2], [1.2, 0.2]], MonoTime::after(Duration::from_secs(5))).unwrap();
+    let blocked =
+        DeviationEvent::new(0.0, vec![[0.2, 0.2], [1.2, 0.2]], MonoTime::after(Duration::from_secs(5))).unwrap();
     assert_eq!(client.plan(&blocked).unwrap().status, PlanStatus::Infeasible);
     // And the service still plans.
-    assert!(matches!(client.plan(&event(case, Duration::from_secs(5))).unwrap().status, PlanStatus::Ok | PlanStatus::NoPlan));
+    assert!(matches!(
+        client.plan(&event(case, Duration::from_secs(5))).unwrap().status,
+        PlanStatus::Ok | PlanStatus::NoPlan
+    ));
 }
 
 #[test]
@@ -153,7 +163,19 @@ fn a_client_killed_mid_request_leaves_the_service_serving_others() {
     // A second client process, busy sending requests, killed with SIGKILL.
     for _ in 0..2 {
         let mut victim = Command::new(tandem_tests::tandem_binary())
-            .args(["load", "--service", &service.name, "--clients", "2", "--rate", "200", "--seconds", "30", "--deadline-ms", "50"])
+            .args([
+                "load",
+                "--service",
+                &service.name,
+                "--clients",
+                "2",
+                "--rate",
+                "200",
+                "--seconds",
+                "30",
+                "--deadline-ms",
+                "50",
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -170,12 +192,16 @@ fn a_client_killed_mid_request_leaves_the_service_serving_others() {
 
 /// Deviations the lattice proves infeasible keep an uncapped RRT busy until their deadline:
 /// they are in flight for long enough to kill the service under them.
-fn slow_cases(map: &tandem::map::Map, checker: &CollisionChecker, n: usize) -> Vec<tandem::cases::SampledCase> {
-    let lattice = PlanningSettings { kind: PlannerKind::Lattice, ..Default::default() };
+fn slow_cases(
+    map: &tandem_core::map::Map,
+    checker: &CollisionChecker,
+    n: usize,
+) -> Vec<tandem_core::cases::SampledCase> {
+    let lattice = Lattice::new(checker, LatticeOptions::default());
     sample_cases(map, checker, 400, 21, &SamplingOptions::default())
         .unwrap()
         .into_iter()
-        .filter(|c| planner::plan(checker, &c.deviation().unwrap(), &lattice).plan().is_none())
+        .filter(|c| lattice.solve(&c.deviation().unwrap()).plan().is_none())
         .take(n)
         .collect()
 }
@@ -224,7 +250,10 @@ fn killing_the_service_fires_every_monitor_once_and_a_restart_serves_the_same_cl
     // The client's own requests end too (dead service or timeout), not hang.
     while client.in_flight() > 0 {
         if let Some((_, result)) = client.poll_timeout(Duration::from_secs(5)) {
-            assert!(matches!(result, Err(ClientError::ServiceGone { .. } | ClientError::TimedOut { .. })), "{result:?}");
+            assert!(
+                matches!(result, Err(ClientError::ServiceGone { .. } | ClientError::TimedOut { .. })),
+                "{result:?}"
+            );
         }
     }
 
@@ -293,11 +322,12 @@ fn a_short_soak_loses_no_response_and_leaves_no_deadline_unanswered() {
 /// `--no-model` the same request is answered by plain RRT, marked `fallback`.
 #[test]
 fn guided_requests_use_guidancenet_and_fall_back_without_a_model() {
-    use tandem_client::{Planner, PlannerPreference};
+    use tandem_client::Planner;
     let (map, checker) = checker();
     let cases = sample_cases(&map, &checker, 8, 21, &SamplingOptions::default()).unwrap();
     // No planning cap and a 2 s deadline: the outcome must not depend on the machine's load.
-    let guided = |case: &tandem::cases::SampledCase| event(case, Duration::from_secs(2)).with_planner(PlannerPreference::Guided);
+    let guided =
+        |case: &tandem_core::cases::SampledCase| event(case, Duration::from_secs(2)).with_planner(Planner::Guided);
     let with_model = Service::start(&tandem_tests::unique_service("guided"), &["--max-budget-ms", "0"]);
     let mut client = with_model.client();
     let mut ok = 0;

@@ -23,10 +23,7 @@ pub fn small_config() -> GuidanceNetConfig {
 }
 
 pub fn conventions_for(cfg: &GuidanceNetConfig) -> InputConventions {
-    InputConventions {
-        image_side_px: cfg.image_side,
-        ..Default::default()
-    }
+    InputConventions { image_side_px: cfg.image_side, ..Default::default() }
 }
 
 pub fn card_for(cfg: &GuidanceNetConfig) -> ModelCard {
@@ -43,10 +40,7 @@ pub fn card_for(cfg: &GuidanceNetConfig) -> ModelCard {
 }
 
 pub fn random_model(cfg: &GuidanceNetConfig, seed: u64) -> GuidanceModel {
-    let weights: NamedWeights = init_params(cfg, seed)
-        .into_iter()
-        .map(|(n, s, v)| (n, (s, v)))
-        .collect();
+    let weights: NamedWeights = init_params(cfg, seed).into_iter().map(|(n, s, v)| (n, (s, v))).collect();
     GuidanceModel::from_weights(card_for(cfg), weights).unwrap()
 }
 
@@ -58,11 +52,7 @@ pub fn synthetic_samples(n: usize, side: usize, t_choices: &[usize], seed: u64) 
         .map(|_| {
             let left = rng.random_bool(0.5);
             let mut image = vec![0u8; side * side];
-            let rows = if left {
-                0..side / 2 - 1
-            } else {
-                side / 2 + 1..side
-            };
+            let rows = if left { 0..side / 2 - 1 } else { side / 2 + 1..side };
             for r in rows {
                 for c in side / 4..3 * side / 4 {
                     image[r * side + c] = 255;
@@ -71,9 +61,7 @@ pub fn synthetic_samples(n: usize, side: usize, t_choices: &[usize], seed: u64) 
             let t = t_choices[rng.random_range(0..t_choices.len())];
             let theta0: f64 = rng.random_range(-3.0..3.0);
             let sign = if left { -1.0 } else { 1.0 };
-            let world: Vec<[f64; 2]> = (0..t)
-                .map(|i| [i as f64 * theta0.cos(), i as f64 * theta0.sin()])
-                .collect();
+            let world: Vec<[f64; 2]> = (0..t).map(|i| [i as f64 * theta0.cos(), i as f64 * theta0.sin()]).collect();
             let labels: Vec<f64> = (0..t).map(|i| theta0 + sign * 0.3 * i as f64).collect();
             Sample::from_world(image, theta0, &world, &labels)
         })

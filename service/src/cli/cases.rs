@@ -4,8 +4,8 @@ use super::{FootprintArgs, build_checker, load_map, write_json};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::record::{CasesFile, MapRef};
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::record::{CasesFile, MapRef};
 
 #[derive(Debug, clap::Args)]
 pub struct CasesArgs {

@@ -7,9 +7,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
-use tandem::cases::{SamplingOptions, free_cells};
 use tandem::dataset::{DatasetOptions, LabelPlanner, WindowSamples, generated_map_seeds, shard_plan, window_samples};
-use tandem::record::MapRef;
+use tandem_core::cases::{SamplingOptions, free_cells};
+use tandem_core::record::MapRef;
 use tandem_models::{DatasetInfo, GuidanceNetConfig, InputConventions, ShardWriter};
 
 #[derive(Debug, clap::Args)]
@@ -60,7 +60,10 @@ pub struct DatasetArgs {
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     let (i, n) = s.split_once('/').ok_or_else(|| format!("expected I/N, got `{s}`"))?;
-    let (i, n): (usize, usize) = (i.trim().parse().map_err(|_| format!("`{i}` is not a number"))?, n.trim().parse().map_err(|_| format!("`{n}` is not a number"))?);
+    let (i, n): (usize, usize) = (
+        i.trim().parse().map_err(|_| format!("`{i}` is not a number"))?,
+        n.trim().parse().map_err(|_| format!("`{n}` is not a number"))?,
+    );
     if n == 0 || i >= n {
         return Err(format!("shard {i}/{n}: need 0 ≤ I < N"));
     }
@@ -72,7 +75,10 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
         bail!("--windows, --starts and --paths must be > 0");
     }
     let map_refs: Vec<MapRef> = if args.maps.is_empty() {
-        generated_map_seeds(args.generated, args.first_map_seed).into_iter().map(|seed| MapRef::Generated { seed }).collect()
+        generated_map_seeds(args.generated, args.first_map_seed)
+            .into_iter()
+            .map(|seed| MapRef::Generated { seed })
+            .collect()
     } else {
         args.maps.iter().map(|m| MapRef::parse(m)).collect::<Result<_, _>>()?
     };
@@ -87,7 +93,11 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
     let max_steps = GuidanceNetConfig::default().max_steps;
     let options = DatasetOptions {
         windows_per_map: args.windows,
-        sampling: SamplingOptions { starts_per_window: args.starts, paths_per_start: args.paths, ..SamplingOptions::default() },
+        sampling: SamplingOptions {
+            starts_per_window: args.starts,
+            paths_per_start: args.paths,
+            ..SamplingOptions::default()
+        },
         labels: args.labels,
         seed: args.seed,
         windows_per_shard: args.windows_per_shard,
@@ -154,7 +164,8 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
         max_steps,
         command: Some(super::command_line()),
     };
-    let mut writer = ShardWriter::create(&args.out, info, usize::MAX).with_context(|| format!("{}: cannot create dataset", args.out.display()))?;
+    let mut writer = ShardWriter::create(&args.out, info, usize::MAX)
+        .with_context(|| format!("{}: cannot create dataset", args.out.display()))?;
     for (k, windows) in results {
         writer.write_shard(k, windows.into_iter().flat_map(|w| w.samples).collect())?;
     }

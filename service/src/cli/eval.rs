@@ -4,19 +4,20 @@
 use super::{build_checker, load_map, progress_bar, write_json};
 use anyhow::{Context, Result, bail};
 use rayon::prelude::*;
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::CollisionChecker;
-use tandem::deviation::Deviation;
 use tandem::eval::{AngularError, Comparison, Run, compare};
 use tandem::guidance::NetPredictor;
-use tandem::planner::guided::GuidedOptions;
-use tandem::planner::{Budget, PlannerKind, PlanningSettings, lattice, plan_with};
 use tandem::plot::fig2_svg;
-use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
-use tandem::system::SystemParams;
+use tandem_core::Planner;
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::CollisionChecker;
+use tandem_core::deviation::Deviation;
+use tandem_core::planner::{DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search};
+use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
+use tandem_core::system::SystemParams;
 use tandem_models::GuidanceModel;
 
 #[derive(Debug, clap::Args)]
@@ -75,7 +76,7 @@ struct MapOutcome {
 }
 
 pub fn run(args: EvalArgs) -> Result<ExitCode> {
-    let model = super::plan::guidance_model(PlannerKind::Guided, args.model.as_deref())?.context("no model")?;
+    let model = super::plan::guidance_model(Planner::Guided, args.model.as_deref())?.context("no model")?;
     let train_maps = if args.train_maps.is_empty() { card_train_maps(&model) } else { args.train_maps.clone() };
     let test_maps: Vec<MapRef> = if args.test_maps.is_empty() {
         vec![MapRef::default_generated()]
@@ -90,10 +91,8 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     if args.cases.is_some() && test_maps.len() != 1 {
         bail!("--cases goes with exactly one test map");
     }
-    let budget = Budget {
-        time: Duration::try_from_secs_f64(args.budget_ms / 1e3).context("--budget-ms must be a non-negative number")?,
-        max_iterations: Budget::default().max_iterations,
-    };
+    let budget =
+        Duration::try_from_secs_f64(args.budget_ms / 1e3).context("--budget-ms must be a non-negative number")?;
     if !((0.0..=1.0).contains(&args.guided_share) && args.sigma.is_finite() && args.sigma > 0.0) {
         bail!("--guided-share must be in [0, 1] and --sigma a positive angle");
     }
@@ -103,7 +102,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     for map_ref in &test_maps {
         let map = load_map(map_ref)?;
         let system = SystemParams::default();
-        let checker = build_checker(&map, &system, tandem::collision::CheckerOptions::default().safety_margin)?;
+        let checker = build_checker(&map, &system, tandem_core::collision::CheckerOptions::default().safety_margin)?;
         let cases = match &args.cases {
             Some(path) => read_cases(path)?,
             None => sample_cases(&map, &checker, args.n, args.case_seed, &SamplingOptions::default())
@@ -113,20 +112,28 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 .collect(),
         };
         let predictor = NetPredictor { model: &model, map: &map };
+        let contenders = Contenders { checker: &checker, predictor: &predictor, guided, budget };
         let bar = progress_bar(cases.len() as u64, &format!("eval {}", map_ref.label()));
         let per_case: Vec<CaseOutcome> = pool.install(|| {
             cases
                 .par_iter()
                 .enumerate()
                 .map(|(i, c)| {
-                    let got = eval_case(&checker, map_ref, &predictor, i, c, budget, guided, args.seeds);
+                    let got = contenders.eval_case(map_ref, i, c, args.seeds);
                     bar.inc(1);
                     got
                 })
                 .collect()
         });
         bar.finish_and_clear();
-        let mut outcome = MapOutcome { label: map_ref.label(), cases: cases.len(), feasible: 0, runs: Vec::new(), plans: Vec::new(), predictions: Vec::new() };
+        let mut outcome = MapOutcome {
+            label: map_ref.label(),
+            cases: cases.len(),
+            feasible: 0,
+            runs: Vec::new(),
+            plans: Vec::new(),
+            predictions: Vec::new(),
+        };
         for c in per_case {
             if let Some(p) = c.prediction {
                 outcome.feasible += 1;
@@ -146,40 +153,95 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         offset += o.cases;
     }
     let all = compare(&all_runs, args.budget_ms);
-    let all_predictions: Vec<(Vec<f64>, Vec<f64>)> = outcomes.iter().flat_map(|o| o.predictions.iter().cloned()).collect();
-    let results = serde_json::json!({
-        "command": super::command_line(),
-        "model": {
-            "dir": args.model.as_ref().map_or_else(|| tandem::guidance::DEFAULT_MODEL_DIR.to_string(), |d| d.display().to_string()),
-            "val_error_deg": model.card().val_error_deg,
-            "training": model.card().training,
+    let all_predictions: Vec<(Vec<f64>, Vec<f64>)> =
+        outcomes.iter().flat_map(|o| o.predictions.iter().cloned()).collect();
+    let results = EvalResults {
+        command: super::command_line(),
+        model: ModelSummary {
+            dir: args
+                .model
+                .as_ref()
+                .map_or_else(|| tandem::guidance::DEFAULT_MODEL_DIR.to_string(), |d| d.display().to_string()),
+            val_error_deg: model.card().val_error_deg,
+            training: &model.card().training,
         },
-        "train_maps": train_maps,
-        "test_maps": test_maps.iter().map(MapRef::label).collect::<Vec<_>>(),
-        "budget_ms": args.budget_ms,
-        "guided_options": guided,
-        "seeds": args.seeds,
-        "protocol": "per deviation: lattice marks infeasible (skipped); then for each seed plain and guided RRT, order alternating; time includes inference; a failure counts as the budget",
-        "machine": { "cpus": std::thread::available_parallelism().map_or(1, |n| n.get()), "jobs": args.jobs },
-        "angular_error": AngularError::of(&all_predictions),
-        "angular_error_of_theta0_throughout": AngularError::of(&theta0_baseline(&all_predictions)),
-        "comparisons": all,
-        "per_map": outcomes.iter().map(|o| serde_json::json!({
-            "map": o.label,
-            "cases": o.cases,
-            "feasible": o.feasible,
-            "angular_error": AngularError::of(&o.predictions),
-            "angular_error_of_theta0_throughout": AngularError::of(&theta0_baseline(&o.predictions)),
-            "comparisons": compare(&o.runs, args.budget_ms),
-        })).collect::<Vec<_>>(),
-        "plans": outcomes.iter().flat_map(|o| o.plans.iter()).collect::<Vec<_>>(),
-    });
+        train_maps: &train_maps,
+        test_maps: test_maps.iter().map(MapRef::label).collect(),
+        budget_ms: args.budget_ms,
+        guided_options: guided,
+        seeds: args.seeds,
+        protocol: "per deviation: lattice marks infeasible (skipped); then for each seed plain and guided RRT, order alternating; time includes inference; a failure counts as the budget",
+        machine: Machine { cpus: std::thread::available_parallelism().map_or(1, |n| n.get()), jobs: args.jobs },
+        angular_error: AngularError::of(&all_predictions),
+        angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&all_predictions)),
+        comparisons: all.clone(),
+        per_map: outcomes
+            .iter()
+            .map(|o| MapResults {
+                map: &o.label,
+                cases: o.cases,
+                feasible: o.feasible,
+                angular_error: AngularError::of(&o.predictions),
+                angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&o.predictions)),
+                comparisons: compare(&o.runs, args.budget_ms),
+            })
+            .collect(),
+        plans: outcomes.iter().flat_map(|o| o.plans.iter()).collect(),
+    };
     write_json(&results, Some(&args.out))?;
     let maps: Vec<String> = test_maps.iter().map(|m| short_name(&m.label())).collect();
-    let subtitle = format!("test: {} — {} deviations, {} seeds, budget {} ms", maps.join(", "), outcomes.iter().map(|o| o.feasible).sum::<usize>(), args.seeds, args.budget_ms);
+    let subtitle = format!(
+        "test: {} — {} deviations, {} seeds, budget {} ms",
+        maps.join(", "),
+        outcomes.iter().map(|o| o.feasible).sum::<usize>(),
+        args.seeds,
+        args.budget_ms
+    );
     write_plot(&fig2_svg(&all, "Time to a valid backup plan on unseen buildings", &subtitle), &args.plot)?;
     eprintln!("wrote {} and {}", args.out.display(), args.plot.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// `results.json` of `tandem eval`.
+#[derive(Debug, Serialize)]
+struct EvalResults<'a> {
+    command: String,
+    model: ModelSummary<'a>,
+    train_maps: &'a [String],
+    test_maps: Vec<String>,
+    budget_ms: f64,
+    guided_options: GuidedOptions,
+    seeds: u64,
+    protocol: &'static str,
+    machine: Machine,
+    angular_error: Option<AngularError>,
+    angular_error_of_theta0_throughout: Option<AngularError>,
+    comparisons: Vec<Comparison>,
+    per_map: Vec<MapResults<'a>>,
+    plans: Vec<&'a PlanRecord>,
+}
+
+#[derive(Debug, Serialize)]
+struct ModelSummary<'a> {
+    dir: String,
+    val_error_deg: Option<f64>,
+    training: &'a serde_json::Value,
+}
+
+#[derive(Debug, Serialize)]
+struct Machine {
+    cpus: usize,
+    jobs: usize,
+}
+
+#[derive(Debug, Serialize)]
+struct MapResults<'a> {
+    map: &'a str,
+    cases: usize,
+    feasible: usize,
+    angular_error: Option<AngularError>,
+    angular_error_of_theta0_throughout: Option<AngularError>,
+    comparisons: Vec<Comparison>,
 }
 
 /// The results of one deviation: `prediction` (θ̂, lattice label) is `None` when the lattice
@@ -190,53 +252,71 @@ struct CaseOutcome {
     plans: Vec<PlanRecord>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn eval_case(checker: &CollisionChecker, map_ref: &MapRef, predictor: &NetPredictor<'_>, case: usize, spec: &CaseSpec, budget: Budget, guided: GuidedOptions, seeds: u64) -> CaseOutcome {
-    let empty = CaseOutcome { prediction: None, runs: Vec::new(), plans: Vec::new() };
-    let Ok(deviation) = Deviation::from_pairs(spec.theta0, &spec.human_path) else { return empty };
-    let Some(label) = lattice::plan(checker, &deviation, &lattice::LatticeOptions::default()).plan().map(|p| p.theta_at_vertices(&deviation)) else { return empty };
-    let prediction = predictor.predict_thetas(&deviation).unwrap_or_default();
-    let length = deviation.path.length().round() as u32;
-    let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
-    for seed in 0..seeds {
-        let order = if (case as u64 + seed).is_multiple_of(2) { [PlannerKind::Rrt, PlannerKind::Guided] } else { [PlannerKind::Guided, PlannerKind::Rrt] };
-        for kind in order {
-            let settings = PlanningSettings { kind, budget, seed, guided, ..PlanningSettings::default() };
-            let result = plan_with(checker, &deviation, &settings, Some(predictor));
-            out.runs.push(Run {
-                case,
-                length,
-                seed,
-                planner: kind.name(),
-                success: result.plan().is_some() && result.fallback.is_none(),
-                time_ms: result.stats.time_ms,
-                inference_ms: result.stats.inference_ms,
-                iterations: result.stats.iterations,
-                collision_checks: result.stats.collision_checks,
-            });
-            let mut record = PlanRecord::from_result(map_ref, checker.system(), &deviation, kind.name(), &result);
-            record.case = Some(case);
-            record.seed = Some(seed);
-            out.plans.push(record);
+/// The planners `eval` compares on one deviation, built once per test map.
+struct Contenders<'a> {
+    checker: &'a CollisionChecker,
+    predictor: &'a NetPredictor<'a>,
+    guided: GuidedOptions,
+    budget: Duration,
+}
+
+impl Contenders<'_> {
+    fn eval_case(&self, map_ref: &MapRef, case: usize, spec: &CaseSpec, seeds: u64) -> CaseOutcome {
+        let empty = CaseOutcome { prediction: None, runs: Vec::new(), plans: Vec::new() };
+        let Ok(deviation) = Deviation::from_pairs(spec.theta0, &spec.human_path) else { return empty };
+        let lattice = Lattice::new(self.checker, LatticeOptions::default()).solve(&deviation);
+        let Some(label) = lattice.plan().map(|p| p.theta_at_vertices(&deviation)) else { return empty };
+        let prediction = self.predictor.predict_thetas(&deviation).unwrap_or_default();
+        let length = deviation.path().length().round() as u32;
+        let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
+        let mut rrt = Rrt::new(self.checker, self.guided.rrt);
+        let mut guided = Guided::new(self.checker, Some(self.predictor), self.guided);
+        for seed in 0..seeds {
+            let order = if (case as u64 + seed).is_multiple_of(2) {
+                [Planner::Rrt, Planner::Guided]
+            } else {
+                [Planner::Guided, Planner::Rrt]
+            };
+            for planner in order {
+                let search =
+                    Search { max_iterations: DEFAULT_MAX_ITERATIONS, ..Search::within(self.budget) }.with_seed(seed);
+                let result = match planner {
+                    Planner::Guided => guided.solve(&deviation, &search),
+                    _ => rrt.solve(&deviation, &search),
+                };
+                out.runs.push(Run {
+                    case,
+                    length,
+                    seed,
+                    planner,
+                    success: result.plan().is_some() && result.fallback.is_none(),
+                    time_ms: result.stats.time_ms,
+                    inference_ms: result.stats.inference_ms,
+                    iterations: result.stats.iterations,
+                    collision_checks: result.stats.collision_checks,
+                });
+                let mut record = PlanRecord::from_result(map_ref, self.checker.system(), &deviation, &result);
+                record.case = Some(case);
+                record.seed = Some(seed);
+                out.plans.push(record);
+            }
         }
+        out
     }
-    out
 }
 
 fn read_cases(path: &Path) -> Result<Vec<CaseSpec>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file", path.display()))?;
-    file.cases
-        .into_iter()
-        .enumerate()
-        .map(|(i, c)| serde_json::from_value(c).with_context(|| format!("{}: case {i} is malformed", path.display())))
-        .collect()
+    let file = CasesFile::read(path)?;
+    file.specs().into_iter().map(|c| c.map_err(|e| anyhow::anyhow!("{}: {e} (malformed)", path.display()))).collect()
 }
 
 /// The trivial prediction "no rotation" (θ0 at every vertex) beside each label: the
 /// yardstick for the network's angular error.
 fn theta0_baseline(predictions: &[(Vec<f64>, Vec<f64>)]) -> Vec<(Vec<f64>, Vec<f64>)> {
-    predictions.iter().map(|(_, label)| (vec![label.first().copied().unwrap_or(0.0); label.len()], label.clone())).collect()
+    predictions
+        .iter()
+        .map(|(_, label)| (vec![label.first().copied().unwrap_or(0.0); label.len()], label.clone()))
+        .collect()
 }
 
 /// The training maps a model card records (`tandem train` writes `training.train_maps`).
@@ -258,7 +338,11 @@ fn write_plot(svg: &str, path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     }
-    let bytes = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) { tandem::render::rasterize(svg)? } else { svg.as_bytes().to_vec() };
+    let bytes = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        tandem::render::rasterize(svg)?
+    } else {
+        svg.as_bytes().to_vec()
+    };
     std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
@@ -267,7 +351,10 @@ fn print_map(o: &MapOutcome, budget_ms: f64) {
     eprintln!("{}: {} deviations, {} feasible (lattice)", o.label, o.cases, o.feasible);
     if let Some(e) = AngularError::of(&o.predictions) {
         let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);
-        eprintln!("  GuidanceNet angular error vs lattice plans: mean {:.1}°, median {:.1}° (θ0 throughout: mean {base:.1}°)", e.mean_deg, e.median_deg);
+        eprintln!(
+            "  GuidanceNet angular error vs lattice plans: mean {:.1}°, median {:.1}° (θ0 throughout: mean {base:.1}°)",
+            e.mean_deg, e.median_deg
+        );
     }
     for c in compare(&o.runs, budget_ms) {
         print_comparison(&c);
@@ -277,7 +364,12 @@ fn print_map(o: &MapOutcome, budget_ms: f64) {
 fn print_comparison(c: &Comparison) {
     let med = |s: &tandem::eval::PlannerStats| s.time_ms.map_or("-".into(), |q| format!("{:.2}", q.median));
     let slow = |name: &str, s: &Option<tandem::eval::Slowest>| {
-        s.as_ref().map_or(String::new(), |s| format!(", slowest {name} ({} cases) {:.2} vs {:.2} ms = {:.2}×", s.cases, s.rrt_median_ms, s.guided_median_ms, s.speedup))
+        s.as_ref().map_or(String::new(), |s| {
+            format!(
+                ", slowest {name} ({} cases) {:.2} vs {:.2} ms = {:.2}×",
+                s.cases, s.rrt_median_ms, s.guided_median_ms, s.speedup
+            )
+        })
     };
     let slow = slow("half", &c.slowest_half) + &slow("tenth", &c.slowest_tenth);
     eprintln!(

@@ -3,16 +3,17 @@
 
 use super::{load_map, write_json};
 use anyhow::{Context, Result, bail};
-use hdrhistogram::Histogram;
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::{CheckerOptions, CollisionChecker};
-use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord, Status};
-use tandem::system::SystemParams;
-use tandem_client::{BackupPlan, Client, ClientError, DeviationEvent, MonoTime, PlanStatus, PlannerPreference, RequestId};
+use tandem_client::{BackupPlan, Client, ClientError, DeviationEvent, MonoTime, Planner, RequestId};
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
+use tandem_core::stats::Tail;
+use tandem_core::system::SystemParams;
 
 #[derive(Debug, clap::Args)]
 pub struct LoadArgs {
@@ -36,19 +37,26 @@ pub struct LoadArgs {
     map: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, value_parser = parse_preference, default_value = "auto")]
-    planner: PlannerPreference,
+    /// auto (the service's choice), rrt or guided.
+    #[arg(long, default_value = "auto")]
+    planner: PlannerArg,
     /// Results file (summary and every plan received).
     #[arg(long)]
     out: Option<PathBuf>,
 }
 
-fn parse_preference(s: &str) -> Result<PlannerPreference, String> {
-    match s {
-        "auto" => Ok(PlannerPreference::Auto),
-        "rrt" => Ok(PlannerPreference::Rrt),
-        "guided" => Ok(PlannerPreference::Guided),
-        _ => Err("expected auto, rrt or guided".into()),
+/// `--planner`: `auto` leaves the choice to the service, otherwise a planner's name.
+#[derive(Debug, Clone, Copy)]
+struct PlannerArg(Option<Planner>);
+
+impl std::str::FromStr for PlannerArg {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self(None)),
+            name => name.parse().map(|p| Self(Some(p))).map_err(|e| format!("{e}, or auto")),
+        }
     }
 }
 
@@ -76,7 +84,10 @@ pub fn run(args: LoadArgs) -> Result<ExitCode> {
                 scope.spawn(move || run_client(c, args, cases, deadline))
             })
             .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("client thread panicked")))).collect::<Result<Vec<_>>>()
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("client thread panicked"))))
+            .collect::<Result<Vec<_>>>()
     })?
     .into_iter()
     .flatten()
@@ -84,14 +95,14 @@ pub fn run(args: LoadArgs) -> Result<ExitCode> {
     eprintln!("{} requests in {:.1} s", outcomes.len(), started.elapsed().as_secs_f64());
 
     let map_ref = MapRef::parse(&map_label)?;
-    let summary = summarize(&outcomes);
+    let summary = Summary::of(&outcomes);
     eprintln!("{}", serde_json::to_string_pretty(&summary)?);
     if let Some(out) = &args.out {
         let plans: Vec<PlanRecord> = outcomes
             .iter()
             .filter_map(|o| o.answer.as_ref().ok().map(|plan| record(&map_ref, &system, &cases[o.case], o, plan)))
             .collect();
-        write_json(&serde_json::json!({ "summary": summary, "plans": plans }), Some(out))?;
+        write_json(&LoadResults { summary, plans }, Some(out))?;
         eprintln!("wrote {}", out.display());
     }
     Ok(ExitCode::SUCCESS)
@@ -99,9 +110,8 @@ pub fn run(args: LoadArgs) -> Result<ExitCode> {
 
 fn load_cases(args: &LoadArgs) -> Result<(String, SystemParams, Vec<CaseSpec>)> {
     if let Some(path) = &args.cases {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file", path.display()))?;
-        let cases: Vec<CaseSpec> = file.cases.into_iter().filter_map(|c| serde_json::from_value(c).ok()).collect();
+        let file = CasesFile::read(path)?;
+        let cases: Vec<CaseSpec> = file.specs().into_iter().filter_map(Result::ok).collect();
         if cases.is_empty() {
             bail!("{}: no usable cases", path.display());
         }
@@ -132,7 +142,11 @@ fn run_client(index: usize, args: &LoadArgs, cases: &[CaseSpec], deadline: Durat
         let sent_at = MonoTime::now();
         let due = sent_at.saturating_add(deadline);
         let event = DeviationEvent::new(cases[case].theta0, cases[case].human_path.clone(), due)
-            .map(|e| e.with_planner(args.planner).with_seed(k as u64));
+            .map(|e| match args.planner.0 {
+                Some(planner) => e.with_planner(planner),
+                None => e.with_service_planner(),
+            })
+            .map(|e| e.with_seed(k as u64));
         match event.map_err(|e| e.to_string()).and_then(|e| client.submit(&e).map_err(|e| e.to_string())) {
             Ok(id) => {
                 in_flight.insert(id, (case, sent_at, due));
@@ -169,13 +183,24 @@ fn open_client(service: &str) -> Result<Client> {
     loop {
         match Client::builder().service(service).open() {
             Ok(c) => return Ok(c),
-            Err(ClientError::NoService { .. }) if Instant::now() < give_up => std::thread::sleep(Duration::from_millis(50)),
-            Err(e) => return Err(e).with_context(|| format!("cannot reach service `{service}` (is `tandem serve --service {service}` running?)")),
+            Err(ClientError::NoService { .. }) if Instant::now() < give_up => {
+                std::thread::sleep(Duration::from_millis(50))
+            }
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!("cannot reach service `{service}` (is `tandem serve --service {service}` running?)")
+                });
+            }
         }
     }
 }
 
-fn settle(in_flight: &mut BTreeMap<RequestId, (usize, MonoTime, MonoTime)>, outcomes: &mut Vec<Outcome>, id: RequestId, result: Result<BackupPlan, ClientError>) {
+fn settle(
+    in_flight: &mut BTreeMap<RequestId, (usize, MonoTime, MonoTime)>,
+    outcomes: &mut Vec<Outcome>,
+    id: RequestId,
+    result: Result<BackupPlan, ClientError>,
+) {
     let Some((case, sent_at, due)) = in_flight.remove(&id) else { return };
     let now = MonoTime::now();
     let latency = now.saturating_duration_since(sent_at);
@@ -185,61 +210,66 @@ fn settle(in_flight: &mut BTreeMap<RequestId, (usize, MonoTime, MonoTime)>, outc
     }
 }
 
-fn summarize(outcomes: &[Outcome]) -> serde_json::Value {
-    let mut latency = Histogram::<u64>::new(3).ok();
-    let mut ipc = Histogram::<u64>::new(3).ok();
-    let mut statuses: BTreeMap<String, u64> = BTreeMap::new();
-    // Latency per status: `no_plan` answers use the whole budget by design, so they and the
-    // plans tell different stories.
-    let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    let (mut answered, mut lost, mut missed) = (0u64, 0u64, 0u64);
-    for o in outcomes {
-        missed += u64::from(o.late);
-        match (&o.answer, o.latency) {
-            (Ok(plan), Some(l)) => {
-                answered += 1;
-                *statuses.entry(plan.status.to_string()).or_default() += 1;
-                by_status.entry(plan.status.to_string()).or_default().push(l.as_secs_f64() * 1e3);
-                let server = Duration::from_nanos(plan.stats.sent_at_ns.saturating_sub(plan.stats.received_at_ns));
-                if let Some(h) = latency.as_mut() {
-                    let _ = h.record(l.as_nanos() as u64);
+/// The load file: the summary and every plan received.
+#[derive(Debug, Serialize)]
+struct LoadResults {
+    summary: Summary,
+    plans: Vec<PlanRecord>,
+}
+
+/// What `tandem load` prints and writes: counts, latency and its IPC share, statuses.
+#[derive(Debug, Serialize)]
+struct Summary {
+    sent: usize,
+    answered: u64,
+    lost: u64,
+    deadline_missed: u64,
+    /// End-to-end latency as the client saw it (ms).
+    latency_ms: Option<Tail>,
+    /// Latency minus the server's own time (ms): the IPC and wake-up share.
+    ipc_ms: Option<Tail>,
+    statuses: BTreeMap<String, u64>,
+    /// `no_plan` answers use the whole budget by design, so they and the plans tell
+    /// different stories.
+    latency_ms_by_status: BTreeMap<String, Tail>,
+}
+
+impl Summary {
+    fn of(outcomes: &[Outcome]) -> Self {
+        let (mut latency, mut ipc) = (Vec::new(), Vec::new());
+        let mut statuses: BTreeMap<String, u64> = BTreeMap::new();
+        let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+        let (mut answered, mut lost, mut missed) = (0u64, 0u64, 0u64);
+        for o in outcomes {
+            missed += u64::from(o.late);
+            match (&o.answer, o.latency) {
+                (Ok(plan), Some(l)) => {
+                    answered += 1;
+                    *statuses.entry(plan.status.to_string()).or_default() += 1;
+                    by_status.entry(plan.status.to_string()).or_default().push(l.as_secs_f64() * 1e3);
+                    let server = Duration::from_nanos(plan.stats.sent_at_ns.saturating_sub(plan.stats.received_at_ns));
+                    latency.push(l.as_secs_f64() * 1e3);
+                    ipc.push(l.saturating_sub(server).as_secs_f64() * 1e3);
                 }
-                if let Some(h) = ipc.as_mut() {
-                    let _ = h.record(l.saturating_sub(server).as_nanos() as u64);
-                }
+                _ => lost += 1,
             }
-            _ => lost += 1,
+        }
+        Self {
+            sent: outcomes.len(),
+            answered,
+            lost,
+            deadline_missed: missed,
+            latency_ms: Tail::of(&latency),
+            ipc_ms: Tail::of(&ipc),
+            statuses,
+            latency_ms_by_status: by_status.into_iter().filter_map(|(s, v)| Some((s, Tail::of(&v)?))).collect(),
         }
     }
-    let ms = |h: &Option<Histogram<u64>>, q: f64| h.as_ref().filter(|h| !h.is_empty()).map(|h| h.value_at_quantile(q) as f64 / 1e6);
-    let max = latency.as_ref().filter(|h| !h.is_empty()).map(|h| h.max() as f64 / 1e6);
-    serde_json::json!({
-        "sent": outcomes.len(),
-        "answered": answered,
-        "lost": lost,
-        "deadline_missed": missed,
-        "latency_ms": {"p50": ms(&latency, 0.5), "p99": ms(&latency, 0.99), "p999": ms(&latency, 0.999), "max": max},
-        "ipc_ms": {"p50": ms(&ipc, 0.5), "p99": ms(&ipc, 0.99)},
-        "statuses": statuses,
-        "latency_ms_by_status": by_status.into_iter().map(|(status, mut v)| {
-            v.sort_by(f64::total_cmp);
-            let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-            (status, serde_json::json!({"p50": q(0.5), "p99": q(0.99)}))
-        }).collect::<BTreeMap<_, _>>(),
-    })
 }
 
 /// The SPEC §10 record of an answer.
 fn record(map: &MapRef, system: &SystemParams, case: &CaseSpec, outcome: &Outcome, plan: &BackupPlan) -> PlanRecord {
-    let status = match plan.status {
-        PlanStatus::Ok => Status::Ok,
-        PlanStatus::Fallback => Status::Fallback,
-        PlanStatus::Infeasible => Status::Infeasible,
-        PlanStatus::NoPlan => Status::NoPlan,
-        PlanStatus::BadRequest => Status::BadRequest,
-    };
-    let planner = plan.planner.map_or_else(|| "none".to_string(), |p| p.to_string());
-    let mut r = PlanRecord::new(map, system, case.theta0, case.human_path.clone(), status, &planner);
+    let mut r = PlanRecord::new(map, system, case.theta0, case.human_path.clone(), plan.status, plan.planner);
     r.reason = plan.reason.map(|x| x.to_string());
     r.waypoints = plan.waypoints.iter().map(|&(s, t)| [s, t]).collect();
     r.robot_path = plan.robot_path.clone();

@@ -4,7 +4,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tandem::map::{generate, ros};
+use tandem_core::map::{generate, ros};
 
 #[derive(Debug, Subcommand)]
 pub enum MapCommand {
@@ -45,7 +45,13 @@ pub fn run(cmd: MapCommand) -> Result<ExitCode> {
             }
             let map = generate::generate(seed, &opts).context("cannot generate floor plan")?;
             ros::save(&map, &out)?;
-            eprintln!("wrote {} ({} x {} cells, {:.0}% free)", out.display(), map.width(), map.height(), 100.0 * map.free_fraction());
+            eprintln!(
+                "wrote {} ({} x {} cells, {:.0}% free)",
+                out.display(),
+                map.width(),
+                map.height(),
+                100.0 * map.free_fraction()
+            );
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -15,10 +15,10 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use tandem::collision::{CheckerOptions, CollisionChecker};
-use tandem::map::Map;
-use tandem::record::MapRef;
-use tandem::system::SystemParams;
+use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::map::Map;
+use tandem_core::record::MapRef;
+use tandem_core::system::SystemParams;
 
 /// Real-time backup paths for a human and a robot carrying a table.
 #[derive(Debug, Parser)]
@@ -108,7 +108,8 @@ fn load_map(map: &MapRef) -> Result<Map> {
 }
 
 fn build_checker(map: &Map, system: &SystemParams, margin: f64) -> Result<CollisionChecker> {
-    CollisionChecker::new(map, system, &CheckerOptions { safety_margin: margin }).context("invalid footprint or checker options")
+    CollisionChecker::new(map, system, &CheckerOptions { safety_margin: margin })
+        .context("invalid footprint or checker options")
 }
 
 /// Writes JSON to `out`, or to stdout when `out` is None.
@@ -141,9 +142,11 @@ fn command_line() -> String {
 /// A progress bar on stderr with an ETA.
 fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(len);
-    let style = indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} ({{per_sec}}, eta {{eta}})"))
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> ");
+    let style = indicatif::ProgressStyle::with_template(&format!(
+        "{what} [{{bar:30}}] {{pos}}/{{len}} ({{per_sec}}, eta {{eta}})"
+    ))
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
     bar.set_style(style);
     bar
 }

@@ -7,15 +7,17 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
-use tandem::cases::{SamplingOptions, sample_cases};
-use tandem::collision::CollisionChecker;
-use tandem::deviation::Deviation;
 use tandem::guidance::{NetPredictor, load_model};
-use tandem::map::Map;
-use tandem::planner::{self, Budget, PlannerKind, PlanningSettings, Predictor};
+use tandem_core::PlanStatus;
+use tandem_core::Planner;
+use tandem_core::cases::{SamplingOptions, sample_cases};
+use tandem_core::deviation::Deviation;
+use tandem_core::map::Map;
+use tandem_core::planner::{AnyPlanner, DEFAULT_MAX_ITERATIONS, PlannerConfig, Predictor, Search};
+use tandem_core::record::{CasesFile, MapRef, PlanRecord, PlansFile};
+use tandem_core::stats::{quantile, sorted_finite};
+use tandem_core::system::SystemParams;
 use tandem_models::GuidanceModel;
-use tandem::record::{CaseSpec, CasesFile, MapRef, PlanRecord, Status};
-use tandem::system::SystemParams;
 
 #[derive(Debug, clap::Args)]
 pub struct PlanArgs {
@@ -34,8 +36,9 @@ pub struct PlanArgs {
     /// Output file; stdout when absent.
     #[arg(long)]
     out: Option<PathBuf>,
-    #[arg(long, value_enum, default_value_t = PlannerKind::Rrt)]
-    planner: PlannerKind,
+    /// rrt, guided or lattice.
+    #[arg(long, default_value_t = Planner::Rrt)]
+    planner: Planner,
     /// GuidanceNet model directory for `--planner guided` (default: the shipped model).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -45,7 +48,7 @@ pub struct PlanArgs {
     #[arg(long, default_value_t = 100.0)]
     budget_ms: f64,
     /// Iteration budget per deviation.
-    #[arg(long, default_value_t = Budget::default().max_iterations)]
+    #[arg(long, default_value_t = DEFAULT_MAX_ITERATIONS)]
     max_iterations: u64,
     /// Parallel planners for a cases file (timings are cleanest with 1).
     #[arg(long)]
@@ -74,23 +77,42 @@ fn parse_point(s: &str) -> Result<[f64; 2], String> {
     parse_numbers::<2>(s)
 }
 
+/// What every deviation of one command gets: the planner, its time and iteration budget, and
+/// the first seed.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    config: PlannerConfig,
+    budget: Duration,
+    max_iterations: u64,
+    seed: u64,
+}
+
+impl Job {
+    /// The search for one deviation, starting now, with `seed`.
+    fn search(&self, seed: u64) -> Search {
+        Search { max_iterations: self.max_iterations, ..Search::within(self.budget) }.with_seed(seed)
+    }
+}
+
 pub fn run(args: PlanArgs) -> Result<ExitCode> {
-    let budget = Budget {
-        time: Duration::try_from_secs_f64(args.budget_ms / 1e3).context("--budget-ms must be a non-negative number")?,
+    let job = Job {
+        config: PlannerConfig::default_for(args.planner),
+        budget: Duration::try_from_secs_f64(args.budget_ms / 1e3)
+            .context("--budget-ms must be a non-negative number")?,
         max_iterations: args.max_iterations,
+        seed: args.seed,
     };
-    let settings = PlanningSettings { kind: args.planner, budget, seed: args.seed, ..Default::default() };
     let model = guidance_model(args.planner, args.model.as_deref())?;
     match &args.cases {
-        Some(path) => plan_cases(&args, path.clone(), settings, model.as_ref()),
-        None => plan_one(&args, settings, model.as_ref()),
+        Some(path) => plan_cases(&args, path.clone(), job, model.as_ref()),
+        None => plan_one(&args, job, model.as_ref()),
     }
 }
 
 /// The model the guided planner needs (`None` for the other planners); a missing or
 /// corrupt model directory is an error, never a silent fallback.
-pub(super) fn guidance_model(kind: PlannerKind, dir: Option<&std::path::Path>) -> Result<Option<GuidanceModel>> {
-    if kind != PlannerKind::Guided {
+pub(super) fn guidance_model(planner: Planner, dir: Option<&std::path::Path>) -> Result<Option<GuidanceModel>> {
+    if planner != Planner::Guided {
         return Ok(None);
     }
     let label = dir.map_or_else(|| "the shipped model".to_string(), |d| d.display().to_string());
@@ -101,7 +123,7 @@ fn predictor<'a>(model: Option<&'a GuidanceModel>, map: &'a Map) -> Option<NetPr
     model.map(|model| NetPredictor { model, map })
 }
 
-fn plan_one(args: &PlanArgs, settings: PlanningSettings, model: Option<&GuidanceModel>) -> Result<ExitCode> {
+fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<ExitCode> {
     let map_ref = MapRef::from_option(args.map.as_deref());
     let map = load_map(&map_ref)?;
     let system = args.footprint.system()?.unwrap_or_default();
@@ -114,32 +136,41 @@ fn plan_one(args: &PlanArgs, settings: PlanningSettings, model: Option<&Guidance
         }
         (None, true) => {
             // No deviation given: draw one on the map, so the command runs on defaults alone.
-            let case = sample_cases(&map, &checker, 1, settings.seed, &SamplingOptions::default())
+            let case = sample_cases(&map, &checker, 1, job.seed, &SamplingOptions::default())
                 .context("cannot sample a deviation on this map")?
                 .into_iter()
                 .next()
                 .context("cannot sample a deviation on this map")?;
-            eprintln!("no --start/--path given: planning a sampled {} m deviation (seed {})", case.length, settings.seed);
+            eprintln!("no --start/--path given: planning a sampled {} m deviation (seed {})", case.length, job.seed);
             (case.theta0, case.human_path)
         }
         _ => bail!("give both --start X,Y,THETA and --path X,Y ..., or neither"),
     };
     let predictor = predictor(model, &map);
-    let record = plan_record(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &map_ref, &system, theta0, human_path, &settings);
+    let mut planner = AnyPlanner::new(&checker, &job.config, predictor.as_ref().map(|p| p as &dyn Predictor));
+    let record = plan_record(&mut planner, &job, &map_ref, &system, theta0, human_path, job.seed);
     write_json(&record, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn plan_record(checker: &CollisionChecker, predictor: Option<&dyn Predictor>, map_ref: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, settings: &PlanningSettings) -> PlanRecord {
+/// Validates one deviation (once) and plans it, or records why it is a bad request.
+fn plan_record(
+    planner: &mut AnyPlanner<'_>,
+    job: &Job,
+    map_ref: &MapRef,
+    system: &SystemParams,
+    theta0: f64,
+    human_path: Vec<[f64; 2]>,
+    seed: u64,
+) -> PlanRecord {
     match Deviation::from_pairs(theta0, &human_path) {
-        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, settings.kind.name(), &planner::plan_with(checker, &dev, settings, predictor)),
-        Err(e) => PlanRecord::bad_request(map_ref, system, theta0, human_path, settings.kind.name(), e.to_string()),
+        Ok(dev) => PlanRecord::from_result(map_ref, system, &dev, &planner.solve(&dev, &job.search(seed))),
+        Err(e) => PlanRecord::bad_request(map_ref, system, theta0, human_path, job.config.planner(), e.to_string()),
     }
 }
 
-fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings, model: Option<&GuidanceModel>) -> Result<ExitCode> {
-    let text = std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let file: CasesFile = serde_json::from_str(&text).with_context(|| format!("{}: not a cases file (expected {{\"cases\": [...]}})", path.display()))?;
+fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceModel>) -> Result<ExitCode> {
+    let file = CasesFile::read(&path)?;
     let map_ref = MapRef::resolve(args.map.as_deref(), file.map.as_deref())?;
     let map = load_map(&map_ref)?;
     let system = match args.footprint.system()? {
@@ -151,46 +182,52 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, settings: PlanningSettings, model:
     let predictor = predictor.as_ref().map(|p| p as &dyn Predictor);
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build()?;
-    let bar = progress_bar(file.cases.len() as u64, "planning");
+    let specs = file.specs();
+    let bar = progress_bar(specs.len() as u64, "planning");
     let records: Vec<PlanRecord> = pool.install(|| {
-        file.cases
-            .par_iter()
+        specs
+            .into_par_iter()
             .enumerate()
-            .map(|(i, raw)| {
-                let case_settings = PlanningSettings { seed: settings.seed.wrapping_add(i as u64), ..settings };
-                let mut record = match serde_json::from_value::<CaseSpec>(raw.clone()) {
-                    Ok(c) => plan_record(&checker, predictor, &map_ref, &system, c.theta0, c.human_path, &case_settings),
-                    Err(e) => PlanRecord::bad_request(&map_ref, &system, f64::NAN, Vec::new(), settings.kind.name(), format!("case {i}: {e}")),
-                };
-                record.case = Some(i);
-                record.seed = Some(case_settings.seed);
-                bar.inc(1);
-                record
-            })
+            .map_init(
+                || AnyPlanner::new(&checker, &job.config, predictor),
+                |planner, (i, spec)| {
+                    let seed = job.seed.wrapping_add(i as u64);
+                    let mut record = match spec {
+                        Ok(c) => plan_record(planner, &job, &map_ref, &system, c.theta0, c.human_path, seed),
+                        Err(e) => {
+                            PlanRecord::bad_request(&map_ref, &system, f64::NAN, Vec::new(), job.config.planner(), e)
+                        }
+                    };
+                    record.case = Some(i);
+                    record.seed = Some(seed);
+                    bar.inc(1);
+                    record
+                },
+            )
             .collect()
     });
     bar.finish_and_clear();
     print_summary(&records);
-    write_json(&serde_json::json!({ "cases": records }), args.out.as_deref())?;
+    write_json(&PlansFile::Cases { cases: records }, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)
 }
 
 /// Statuses, and the time to plan per deviation length, on stderr.
 fn print_summary(records: &[PlanRecord]) {
-    let mut statuses: BTreeMap<Status, usize> = BTreeMap::new();
+    let mut statuses: BTreeMap<PlanStatus, usize> = BTreeMap::new();
     let mut times: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
     for r in records {
         *statuses.entry(r.status).or_default() += 1;
-        if r.status.has_plan() {
+        if r.status.is_usable() {
             let length: f64 = r.human_path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
             times.entry(length.round() as i64).or_default().push(r.stats.time_ms);
         }
     }
-    let counts: Vec<String> = statuses.iter().map(|(s, n)| format!("{} {n}", s.name())).collect();
+    let counts: Vec<String> = statuses.iter().map(|(s, n)| format!("{s} {n}")).collect();
     eprintln!("{} deviations: {}", records.len(), counts.join(", "));
-    for (length, mut t) in times {
-        t.sort_by(f64::total_cmp);
-        let q = |p: f64| t[((t.len() - 1) as f64 * p).round() as usize];
+    for (length, t) in times {
+        let t = sorted_finite(t);
+        let q = |p: f64| quantile(&t, p).unwrap_or(f64::NAN);
         eprintln!("  l = {length} m: {} plans, time median {:.2} ms, p95 {:.2} ms", t.len(), q(0.5), q(0.95));
     }
 }

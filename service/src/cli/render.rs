@@ -4,9 +4,9 @@ use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tandem::map::Map;
-use tandem::record::{MapRef, PlansFile};
 use tandem::render::{RenderOptions, write_picture};
+use tandem_core::map::Map;
+use tandem_core::record::{MapRef, PlansFile};
 
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
@@ -26,24 +26,29 @@ pub struct RenderArgs {
 }
 
 pub fn run(args: RenderArgs) -> Result<ExitCode> {
-    let text = std::fs::read_to_string(&args.plans).with_context(|| format!("{}: cannot read", args.plans.display()))?;
+    let text =
+        std::fs::read_to_string(&args.plans).with_context(|| format!("{}: cannot read", args.plans.display()))?;
     let records = match serde_json::from_str::<PlansFile>(&text) {
         Ok(file) => file.into_records(),
-        Err(_) => vec![serde_json::from_str(&text).with_context(|| format!("{}: not a plans file (SPEC §10)", args.plans.display()))?],
+        Err(_) => vec![
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a plans file (SPEC §10)", args.plans.display()))?,
+        ],
     };
     let chosen: Vec<_> = if args.case.is_empty() {
         records.iter().take(args.max).collect()
     } else {
-        args.case.iter().map(|&i| records.get(i).with_context(|| format!("no case {i}: the file has {}", records.len()))).collect::<Result<_>>()?
+        args.case
+            .iter()
+            .map(|&i| records.get(i).with_context(|| format!("no case {i}: the file has {}", records.len())))
+            .collect::<Result<_>>()?
     };
     if chosen.is_empty() {
         bail!("{}: holds no plans", args.plans.display());
     }
     // Each plan names its map; load each map once.
-    let refs: Vec<MapRef> = chosen
-        .iter()
-        .map(|r| MapRef::resolve(args.map.as_deref(), r.map.as_deref()))
-        .collect::<Result<_, _>>()?;
+    let refs: Vec<MapRef> =
+        chosen.iter().map(|r| MapRef::resolve(args.map.as_deref(), r.map.as_deref())).collect::<Result<_, _>>()?;
     let mut maps: HashMap<String, Map> = HashMap::new();
     for map_ref in &refs {
         if let std::collections::hash_map::Entry::Vacant(slot) = maps.entry(map_ref.label()) {

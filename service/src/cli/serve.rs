@@ -8,8 +8,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 use tandem::daemon::{DaemonOptions, serve};
 use tandem::guidance::NetPredictor;
-use tandem::planner::{PlannerKind, Predictor};
-use tandem::record::MapRef;
+use tandem_core::Planner;
+use tandem_core::planner::Predictor;
+use tandem_core::record::MapRef;
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
@@ -37,8 +38,8 @@ pub struct ServeArgs {
     #[arg(long)]
     no_model: bool,
     /// Planner for requests that leave the choice to the service.
-    #[arg(long, value_enum, default_value_t = DaemonOptions::default().default_planner)]
-    default_planner: PlannerKind,
+    #[arg(long, default_value_t = DaemonOptions::default().default_planner)]
+    default_planner: Planner,
     #[command(flatten)]
     footprint: FootprintArgs,
 }
@@ -51,7 +52,8 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
     let options = DaemonOptions {
         service: args.service.clone(),
         max_clients: args.max_clients,
-        response_margin: Duration::try_from_secs_f64(args.response_margin_ms / 1e3).context("--response-margin-ms must be ≥ 0")?,
+        response_margin: Duration::try_from_secs_f64(args.response_margin_ms / 1e3)
+            .context("--response-margin-ms must be ≥ 0")?,
         max_budget: match args.max_budget_ms {
             0.0 => None,
             ms => Some(Duration::try_from_secs_f64(ms / 1e3).context("--max-budget-ms must be ≥ 0")?),
@@ -60,18 +62,22 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         default_planner: args.default_planner,
         ..Default::default()
     };
-    if options.default_planner == PlannerKind::Lattice {
+    if options.default_planner == Planner::Lattice {
         anyhow::bail!("--default-planner lattice: the lattice has no time bound and never serves requests");
     }
-    let model = if args.no_model { None } else { super::plan::guidance_model(PlannerKind::Guided, args.model.as_deref())? };
+    let model = if args.no_model { None } else { super::plan::guidance_model(Planner::Guided, args.model.as_deref())? };
     let predictor = model.as_ref().map(|model| NetPredictor { model, map: &map });
     eprintln!(
         "tandem serve: map {}, service `{}`, guidance {} (Ctrl-C to stop)",
         map_ref.label(),
         args.service,
-        args.model.as_ref().map_or_else(|| if args.no_model { "off".to_string() } else { "shipped model".to_string() }, |d| d.display().to_string())
+        args.model.as_ref().map_or_else(
+            || if args.no_model { "off".to_string() } else { "shipped model".to_string() },
+            |d| d.display().to_string()
+        )
     );
-    let summary = serve(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &options, &AtomicBool::new(false)).context("the planner service failed")?;
+    let summary = serve(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &options, &AtomicBool::new(false))
+        .context("the planner service failed")?;
     eprintln!("served {} requests, answered {}", summary.requests, summary.answered);
     Ok(ExitCode::SUCCESS)
 }

@@ -86,7 +86,13 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         eprintln!("warning: no validation buildings (one map only): the best epoch is chosen by training loss");
     }
     let train_maps: Vec<&String> = manifest.maps.iter().filter(|m| !val_maps.contains(m)).collect();
-    eprintln!("training on {} samples from {} buildings, validating on {} samples from {:?}", train_set.len(), train_maps.len(), val_set.len(), val_maps);
+    eprintln!(
+        "training on {} samples from {} buildings, validating on {} samples from {:?}",
+        train_set.len(),
+        train_maps.len(),
+        val_set.len(),
+        val_maps
+    );
     let config = TrainConfig {
         conventions: manifest.input_conventions.clone(),
         epochs: args.epochs,
@@ -119,19 +125,31 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         }
         TrainProgress::Epoch(r) => {
             let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
-            if let Err(e) = writeln!(csv, "{},{:.6},{},{},{:.1},{:.2},{}", r.epoch, r.train_loss, opt(r.val_loss), opt(r.val_error_deg), r.samples_per_s, r.epoch_s, r.is_best) {
-                io_error.get_or_insert(e);
-            }
-            bar.suspend(|| eprintln!(
-                "epoch {}/{}: train loss {:.4}, validation loss {}, angular error {}°, {:.0} samples/s{}",
+            if let Err(e) = writeln!(
+                csv,
+                "{},{:.6},{},{},{:.1},{:.2},{}",
                 r.epoch,
-                r.epochs,
                 r.train_loss,
                 opt(r.val_loss),
-                r.val_error_deg.map_or("-".into(), |e| format!("{e:.1}")),
+                opt(r.val_error_deg),
                 r.samples_per_s,
-                if r.is_best { " (best so far, kept)" } else { "" }
-            ));
+                r.epoch_s,
+                r.is_best
+            ) {
+                io_error.get_or_insert(e);
+            }
+            bar.suspend(|| {
+                eprintln!(
+                    "epoch {}/{}: train loss {:.4}, validation loss {}, angular error {}°, {:.0} samples/s{}",
+                    r.epoch,
+                    r.epochs,
+                    r.train_loss,
+                    opt(r.val_loss),
+                    r.val_error_deg.map_or("-".into(), |e| format!("{e:.1}")),
+                    r.samples_per_s,
+                    if r.is_best { " (best so far, kept)" } else { "" }
+                )
+            });
             history.push(r.clone());
         }
     })?;

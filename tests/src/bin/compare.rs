@@ -4,7 +4,8 @@
 use anyhow::{Context, Result, bail};
 use std::collections::BTreeMap;
 use std::process::ExitCode;
-use tandem::record::{PlanRecord, PlansFile};
+use tandem_core::record::{PlanRecord, PlansFile};
+use tandem_core::stats::{quantile, sorted_finite};
 
 fn load(path: &str) -> Result<Vec<PlanRecord>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{path}: cannot read"))?;
@@ -22,15 +23,15 @@ fn main() -> Result<ExitCode> {
     let mut times: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
     for (a, b) in p.iter().zip(&l) {
         let length: f64 = a.human_path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
-        if b.status.has_plan() {
+        if b.status.is_usable() {
             feasible += 1;
-            if a.status.has_plan() {
+            if a.status.is_usable() {
                 solved += 1;
             }
-        } else if a.status.has_plan() {
+        } else if a.status.is_usable() {
             extra += 1;
         }
-        if a.status.has_plan() {
+        if a.status.is_usable() {
             times.entry(length.round() as i64).or_default().push(a.stats.time_ms);
         }
     }
@@ -40,9 +41,9 @@ fn main() -> Result<ExitCode> {
         100.0 * feasible as f64 / p.len().max(1) as f64,
         100.0 * solved as f64 / feasible.max(1) as f64
     );
-    for (length, mut t) in times {
-        t.sort_by(f64::total_cmp);
-        let q = |x: f64| t[((t.len() - 1) as f64 * x).round() as usize];
+    for (length, t) in times {
+        let t = sorted_finite(t);
+        let q = |x: f64| quantile(&t, x).unwrap_or(f64::NAN);
         println!("  l = {length} m: {:3} plans, median {:.2} ms, p95 {:.2} ms", t.len(), q(0.5), q(0.95));
     }
     Ok(ExitCode::SUCCESS)

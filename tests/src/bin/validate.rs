@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
 use std::process::ExitCode;
-use tandem::record::{MapRef, PlansFile};
+use tandem_core::record::{MapRef, PlansFile};
 use tandem_tests::reference::ReferenceChecker;
 
 fn main() -> Result<ExitCode> {
@@ -15,14 +15,16 @@ fn main() -> Result<ExitCode> {
         _ => bail!("usage: validate PLANS.json [--map M.yaml]"),
     };
     let text = std::fs::read_to_string(&file).with_context(|| format!("{file}: cannot read"))?;
-    let records = serde_json::from_str::<PlansFile>(&text).with_context(|| format!("{file}: not a plans file"))?.into_records();
+    let records =
+        serde_json::from_str::<PlansFile>(&text).with_context(|| format!("{file}: not a plans file"))?.into_records();
     let mut maps = HashMap::new();
     let (mut checked, mut invalid) = (0, 0);
     for (i, r) in records.iter().enumerate() {
-        if !r.status.has_plan() {
+        if !r.status.is_usable() {
             continue;
         }
-        let label = map_override.clone().or_else(|| r.map.clone()).unwrap_or_else(|| MapRef::default_generated().label());
+        let label =
+            map_override.clone().or_else(|| r.map.clone()).unwrap_or_else(|| MapRef::default_generated().label());
         if !maps.contains_key(&label) {
             maps.insert(label.clone(), MapRef::parse(&label)?.load()?);
         }

@@ -62,11 +62,7 @@ impl SystemParams {
     /// The largest distance of any footprint point from the human's pivot: how far a point
     /// can move per radian of rotation (SPEC §6).
     pub fn reach(&self) -> f64 {
-        let corner = Vector2::new(
-            0.5 * self.pivot_distance + 0.5 * self.table_length,
-            0.5 * self.table_width,
-        )
-        .norm();
+        let corner = Vector2::new(0.5 * self.pivot_distance + 0.5 * self.table_length, 0.5 * self.table_width).norm();
         (self.pivot_distance + self.robot_radius).max(corner).max(self.human_radius)
     }
 
@@ -132,7 +128,10 @@ mod tests {
         for a in [-10.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI] {
             let w = wrap_angle(a);
             assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
-            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 }

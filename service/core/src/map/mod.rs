@@ -196,10 +196,8 @@ impl Map {
                 cells.push(self.cell(ix, iy));
             }
         }
-        let origin = Point2::new(
-            self.origin.x + x0 as f64 * self.resolution,
-            self.origin.y + y0 as f64 * self.resolution,
-        );
+        let origin =
+            Point2::new(self.origin.x + x0 as f64 * self.resolution, self.origin.y + y0 as f64 * self.resolution);
         let mut window = Map::from_cells(n as usize, n as usize, self.resolution, origin, cells)?;
         window.source = self.source.clone();
         Ok(window)

@@ -64,14 +64,22 @@ impl SampledCase {
 pub enum SamplingError {
     #[error("the map has no free cell")]
     NoFreeSpace,
-    #[error("found only {found} of {wanted} cases after {tries} windows: the map has too little free space for the footprint")]
+    #[error(
+        "found only {found} of {wanted} cases after {tries} windows: the map has too little free space for the footprint"
+    )]
     TooFewCases { found: usize, wanted: usize, tries: usize },
     #[error("no deviation lengths given")]
     NoLengths,
 }
 
 /// Draws `n` deviation events on `map`.
-pub fn sample_cases(map: &Map, checker: &CollisionChecker, n: usize, seed: u64, options: &SamplingOptions) -> Result<Vec<SampledCase>, SamplingError> {
+pub fn sample_cases(
+    map: &Map,
+    checker: &CollisionChecker,
+    n: usize,
+    seed: u64,
+    options: &SamplingOptions,
+) -> Result<Vec<SampledCase>, SamplingError> {
     if options.lengths.is_empty() {
         return Err(SamplingError::NoLengths);
     }
@@ -105,7 +113,13 @@ pub fn free_cells(map: &Map) -> Vec<(i64, i64)> {
 
 /// A window centre: a free cell whose window is at least `min_window_free` free, within
 /// `tries` draws.
-pub fn draw_window(map: &Map, free_cells: &[(i64, i64)], rng: &mut ChaCha8Rng, options: &SamplingOptions, tries: usize) -> Option<Point2<f64>> {
+pub fn draw_window(
+    map: &Map,
+    free_cells: &[(i64, i64)],
+    rng: &mut ChaCha8Rng,
+    options: &SamplingOptions,
+    tries: usize,
+) -> Option<Point2<f64>> {
     if free_cells.is_empty() {
         return None;
     }
@@ -118,7 +132,15 @@ pub fn draw_window(map: &Map, free_cells: &[(i64, i64)], rng: &mut ChaCha8Rng, o
 
 /// Draws up to `starts_per_window × paths_per_start` cases in the window around `center`,
 /// appending to `out` until it holds `limit`. Lengths cycle with `out.len()`.
-pub fn cases_in_window(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8Rng, center: Point2<f64>, options: &SamplingOptions, out: &mut Vec<SampledCase>, limit: usize) {
+pub fn cases_in_window(
+    map: &Map,
+    checker: &CollisionChecker,
+    rng: &mut ChaCha8Rng,
+    center: Point2<f64>,
+    options: &SamplingOptions,
+    out: &mut Vec<SampledCase>,
+    limit: usize,
+) {
     let half = 0.5 * options.window;
     for _ in 0..options.starts_per_window {
         let Some(start) = sample_start(map, checker, rng, center, half, options.max_tries) else { break };
@@ -127,7 +149,9 @@ pub fn cases_in_window(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8R
                 return;
             }
             let length = options.lengths[out.len() % options.lengths.len()];
-            let Some(path) = sample_path(checker, rng, start, length, center, half, options.max_tries) else { continue };
+            let Some(path) = sample_path(checker, rng, start, length, center, half, options.max_tries) else {
+                continue;
+            };
             out.push(SampledCase {
                 theta0: start.theta,
                 human_path: path,
@@ -143,7 +167,14 @@ fn window_free_fraction(map: &Map, center: Point2<f64>, size: f64) -> f64 {
 }
 
 /// A free configuration with the human inside the window.
-fn sample_start(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8Rng, center: Point2<f64>, half: f64, tries: usize) -> Option<Configuration> {
+fn sample_start(
+    map: &Map,
+    checker: &CollisionChecker,
+    rng: &mut ChaCha8Rng,
+    center: Point2<f64>,
+    half: f64,
+    tries: usize,
+) -> Option<Configuration> {
     (0..tries).find_map(|_| {
         let p = center + Vector2::new(rng.random_range(-half..half), rng.random_range(-half..half));
         let q = Configuration::new(p, rng.random_range(-PI..PI));
@@ -153,7 +184,15 @@ fn sample_start(map: &Map, checker: &CollisionChecker, rng: &mut ChaCha8Rng, cen
 
 /// A straight path of `length` m from the start, one point per metre, inside the window,
 /// along which the human's disc stays free.
-fn sample_path(checker: &CollisionChecker, rng: &mut ChaCha8Rng, start: Configuration, length: u32, center: Point2<f64>, half: f64, tries: usize) -> Option<Vec<[f64; 2]>> {
+fn sample_path(
+    checker: &CollisionChecker,
+    rng: &mut ChaCha8Rng,
+    start: Configuration,
+    length: u32,
+    center: Point2<f64>,
+    half: f64,
+    tries: usize,
+) -> Option<Vec<[f64; 2]>> {
     (0..tries).find_map(|_| {
         let a = rng.random_range(-PI..PI);
         let dir = Vector2::new(a.cos(), a.sin());
@@ -163,8 +202,8 @@ fn sample_path(checker: &CollisionChecker, rng: &mut ChaCha8Rng, start: Configur
             return None;
         }
         let deviation = Deviation::new(start.theta, points).ok()?;
-        let mut motion = MotionChecker::new(checker, &deviation.path);
+        let mut motion = MotionChecker::new(checker, deviation.path());
         motion.human_path_free().ok()?;
-        Some(deviation.path.points().iter().map(|p| [p.x, p.y]).collect())
+        Some(deviation.path().points().iter().map(|p| [p.x, p.y]).collect())
     })
 }

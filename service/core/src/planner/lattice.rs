@@ -8,12 +8,13 @@
 //! returns the plan with the least total rotation (smooth plans make good training labels).
 //! The lattice ignores time budgets: it is a yardstick, not a real-time planner.
 
-use super::{NoPlanReason, PlanOutcome, PlanResult, elapsed_ms, precheck};
+use super::{NoPlanReason, PlanOutcome, PlanResult, Timing, precheck};
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
-use crate::plan::{Plan, PlanStats};
+use crate::plan::Plan;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+use tandem_types::Planner;
 
 /// Resolution of the lattice.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -35,26 +36,39 @@ impl Default for LatticeOptions {
 
 const UNREACHED: u32 = u32::MAX;
 
-/// Runs the lattice search on one deviation.
-pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &LatticeOptions) -> PlanResult {
-    let start = Instant::now();
-    let mut motion = MotionChecker::new(checker, &deviation.path);
+/// The lattice search on one checker's map and footprint.
+#[derive(Debug, Clone, Copy)]
+pub struct Lattice<'a> {
+    checker: &'a CollisionChecker,
+    options: LatticeOptions,
+}
+
+impl<'a> Lattice<'a> {
+    /// A lattice search on `checker`.
+    pub fn new(checker: &'a CollisionChecker, options: LatticeOptions) -> Self {
+        Self { checker, options }
+    }
+
+    /// Runs the lattice search on one deviation (no time bound: it is a yardstick).
+    pub fn solve(&self, deviation: &Deviation) -> PlanResult {
+        plan(self.checker, deviation, &self.options)
+    }
+}
+
+fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &LatticeOptions) -> PlanResult {
+    let timing = Timing { started: Instant::now(), inference_ms: None, planner: Planner::Lattice };
+    let mut motion = MotionChecker::new(checker, deviation.path());
     let finish = |outcome, motion: &MotionChecker, states| PlanResult {
         outcome,
-        stats: PlanStats {
-            time_ms: elapsed_ms(start),
-            inference_ms: None,
-            iterations: states,
-            tree_size: states,
-            collision_checks: motion.checks,
-        },
+        stats: timing.stats(states, states, motion.checks),
+        planner: Planner::Lattice,
         fallback: None,
     };
     let c0 = match precheck(&mut motion, deviation) {
         Ok(c) => c,
         Err(outcome) => return finish(outcome, &motion, 0),
     };
-    let length = deviation.path.length();
+    let length = deviation.path().length();
     let levels = (length / options.ds.max(1e-3)).ceil().max(1.0) as usize;
     let k = options.turn_steps.max(1) as usize;
     let ds = length / levels as f64;
@@ -64,7 +78,7 @@ pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &Lattice
     if states > options.max_states {
         return finish(PlanOutcome::NoPlan { reason: NoPlanReason::TooLarge }, &motion, 0);
     }
-    let theta = |j: i64| deviation.theta0 + j as f64 * dtheta;
+    let theta = |j: i64| deviation.theta0() + j as f64 * dtheta;
 
     // cost = total |Δj|, parent = predecessor's offset, per level.
     let mut cost: Vec<Vec<u32>> = vec![vec![0]];
@@ -125,7 +139,7 @@ pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &Lattice
         js[i] = slot as i64 - (k * i) as i64;
         slot = parent[i][slot] as usize;
     }
-    let mut waypoints = vec![State::new(0.0, deviation.theta0)];
+    let mut waypoints = vec![State::new(0.0, deviation.theta0())];
     for i in 1..=levels {
         let s = if i == levels { length } else { i as f64 * ds };
         let here = State::new(s, theta(js[i]));

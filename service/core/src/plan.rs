@@ -2,7 +2,7 @@
 
 use crate::collision::State;
 use crate::deviation::Deviation;
-use crate::system::SystemParams;
+use crate::system::{Configuration, SystemParams};
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 /// s_K = S; θ is unwrapped (SPEC §2).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
+    /// The waypoints, from (0, θ0) to s = S.
     pub waypoints: Vec<State>,
 }
 
@@ -30,14 +31,14 @@ impl Plan {
 
     /// θ at each vertex of the human path (SPEC §10 `theta_at_vertices`).
     pub fn theta_at_vertices(&self, deviation: &Deviation) -> Vec<f64> {
-        deviation.path.vertex_s().iter().map(|&s| self.theta_at(s)).collect()
+        deviation.path().vertex_s().iter().map(|&s| self.theta_at(s)).collect()
     }
 
     /// The robot's pivot at each waypoint (SPEC §10 `robot_path`).
     pub fn robot_path(&self, deviation: &Deviation, system: &SystemParams) -> Vec<Point2<f64>> {
         self.waypoints
             .iter()
-            .map(|w| deviation.configuration(w.s, w.theta).robot(system))
+            .map(|w| Configuration::new(deviation.path().point_at(w.s), w.theta).robot(system))
             .collect()
     }
 }
@@ -50,7 +51,10 @@ pub struct PlanStats {
     /// Time of the network's inference (guided planner only).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub inference_ms: Option<f64>,
+    /// Search iterations (RRT) or expanded states (lattice).
     pub iterations: u64,
+    /// Nodes in the tree (RRT) or states (lattice).
     pub tree_size: u64,
+    /// Configuration checks.
     pub collision_checks: u64,
 }

@@ -17,9 +17,7 @@ pub enum MapError {
     MissingField { path: PathBuf, field: &'static str },
     #[error("{path}: `{field}` {message}")]
     BadField { path: PathBuf, field: &'static str, message: String },
-    #[error(
-        "{path}: `origin` yaw must be 0 (got {yaw}); rotated maps are not supported — rotate the image instead"
-    )]
+    #[error("{path}: `origin` yaw must be 0 (got {yaw}); rotated maps are not supported — rotate the image instead")]
     UnsupportedYaw { path: PathBuf, yaw: f64 },
     #[error("{path}: `mode: {mode}` is not supported (use trinary or scale)")]
     UnsupportedMode { path: PathBuf, mode: String },
@@ -44,8 +42,8 @@ pub struct MapMetadata {
 
 /// Loads a ROS map from its YAML file.
 pub fn load(yaml_path: &Path) -> Result<Map, MapError> {
-    let text = std::fs::read_to_string(yaml_path)
-        .map_err(|source| MapError::Io { path: yaml_path.to_path_buf(), source })?;
+    let text =
+        std::fs::read_to_string(yaml_path).map_err(|source| MapError::Io { path: yaml_path.to_path_buf(), source })?;
     let meta = parse_metadata(yaml_path, &text)?;
     let image_path = if meta.image.is_absolute() {
         meta.image.clone()
@@ -63,8 +61,7 @@ pub fn load(yaml_path: &Path) -> Result<Map, MapError> {
 /// Parses and validates the YAML text of a map file.
 pub fn parse_metadata(path: &Path, text: &str) -> Result<MapMetadata, MapError> {
     let p = || path.to_path_buf();
-    let doc: Value = serde_yaml_ng::from_str(text)
-        .map_err(|e| MapError::Yaml { path: p(), message: e.to_string() })?;
+    let doc: Value = serde_yaml_ng::from_str(text).map_err(|e| MapError::Yaml { path: p(), message: e.to_string() })?;
     let Value::Mapping(fields) = doc else {
         return Err(MapError::Yaml { path: p(), message: "expected a mapping of fields".into() });
     };
@@ -132,11 +129,7 @@ pub fn parse_metadata(path: &Path, text: &str) -> Result<MapMetadata, MapError> 
     let free_thresh = number("free_thresh", required("free_thresh")?)?;
     for (field, v) in [("occupied_thresh", occupied_thresh), ("free_thresh", free_thresh)] {
         if !(0.0..=1.0).contains(&v) {
-            return Err(MapError::BadField {
-                path: p(),
-                field,
-                message: format!("must be in [0, 1] (got {v})"),
-            });
+            return Err(MapError::BadField { path: p(), field, message: format!("must be in [0, 1] (got {v})") });
         }
     }
     if free_thresh > occupied_thresh {

@@ -3,52 +3,35 @@
 use crate::deviation::Deviation;
 use crate::map::{self, Map};
 use crate::plan::PlanStats;
-use crate::planner::{PlanOutcome, PlanResult};
+use crate::planner::PlanResult;
 use crate::system::SystemParams;
 use serde::{Deserialize, Deserializer, Serialize};
 use std::path::{Path, PathBuf};
-
-/// Plan status, as SPEC §10 names it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
-#[serde(rename_all = "snake_case")]
-pub enum Status {
-    Ok,
-    Fallback,
-    Infeasible,
-    NoPlan,
-    BadRequest,
-}
-
-impl Status {
-    pub fn name(self) -> &'static str {
-        match self {
-            Status::Ok => "ok",
-            Status::Fallback => "fallback",
-            Status::Infeasible => "infeasible",
-            Status::NoPlan => "no_plan",
-            Status::BadRequest => "bad_request",
-        }
-    }
-    /// Whether the record carries a plan the robot may follow.
-    pub fn has_plan(self) -> bool {
-        matches!(self, Status::Ok | Status::Fallback)
-    }
-}
+use tandem_types::{PlanStatus, Planner};
 
 /// One plan object of SPEC §10, plus optional fields that commands add.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanRecord {
     /// The map's YAML path, or `generated:seed=N` for a built-in floor plan.
     pub map: Option<String>,
+    /// The footprint it was planned for.
     pub system: SystemParams,
+    /// θ0 (`null` when the request had none that parses).
     #[serde(deserialize_with = "nullable_f64")]
     pub theta0: f64,
+    /// The human's path, as given.
     pub human_path: Vec<[f64; 2]>,
-    pub status: Status,
-    pub planner: String,
+    /// The outcome.
+    pub status: PlanStatus,
+    /// The planner that answered (the one asked for when none ran).
+    pub planner: Option<Planner>,
+    /// (s, θ) waypoints of the plan; empty without one.
     pub waypoints: Vec<[f64; 2]>,
+    /// The robot's pivot at each waypoint.
     pub robot_path: Vec<[f64; 2]>,
+    /// θ at each human path vertex.
     pub theta_at_vertices: Vec<f64>,
+    /// What it cost.
     pub stats: PlanStats,
     /// Why there is no plan (any status but ok/fallback).
     #[serde(skip_serializing_if = "Option::is_none", default)]
@@ -70,56 +53,49 @@ fn nullable_f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 
 impl PlanRecord {
     /// The record of a planner's result on `deviation`.
-    pub fn from_result(map: &MapRef, system: &SystemParams, deviation: &Deviation, planner: &str, result: &PlanResult) -> Self {
-        let human_path = deviation.path.points().iter().map(|p| [p.x, p.y]).collect();
-        let mut record = Self::new(map, system, deviation.theta0, human_path, Status::Ok, planner);
+    pub fn from_result(map: &MapRef, system: &SystemParams, deviation: &Deviation, result: &PlanResult) -> Self {
+        let human_path = deviation.path().to_pairs();
+        let mut record = Self::new(map, system, deviation.theta0(), human_path, result.status(), Some(result.planner));
         record.stats = result.stats.clone();
-        match &result.outcome {
-            PlanOutcome::Found(plan) => {
-                if let Some(why) = &result.fallback {
-                    record.status = Status::Fallback;
-                    record.reason = Some(format!("found by plain RRT: {why}"));
-                }
-                record.waypoints = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
-                record.robot_path = plan.robot_path(deviation, system).iter().map(|p| [p.x, p.y]).collect();
-                record.theta_at_vertices = plan.theta_at_vertices(deviation);
-            }
-            PlanOutcome::StartInCollision => {
-                record.status = Status::Infeasible;
-                record.reason = Some("the start configuration is not free".into());
-            }
-            PlanOutcome::HumanPathBlocked { s } => {
-                record.status = Status::Infeasible;
-                record.reason = Some(format!("the human's own path is blocked at s = {s:.2} m"));
-            }
-            PlanOutcome::NoPlan { reason } => {
-                record.status = Status::NoPlan;
-                record.reason = Some(reason.describe().into());
-            }
-            PlanOutcome::BadInput(e) => {
-                record.status = Status::BadRequest;
-                record.reason = Some(e.to_string());
-            }
+        record.reason = result.reason();
+        if let Some(plan) = result.plan() {
+            record.waypoints = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
+            record.robot_path = plan.robot_path(deviation, system).iter().map(|p| [p.x, p.y]).collect();
+            record.theta_at_vertices = plan.theta_at_vertices(deviation);
         }
         record
     }
 
     /// A `bad_request` record for input that never became a [`Deviation`].
-    pub fn bad_request(map: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, planner: &str, reason: String) -> Self {
-        let mut r = Self::new(map, system, theta0, human_path, Status::BadRequest, planner);
+    pub fn bad_request(
+        map: &MapRef,
+        system: &SystemParams,
+        theta0: f64,
+        human_path: Vec<[f64; 2]>,
+        planner: Planner,
+        reason: String,
+    ) -> Self {
+        let mut r = Self::new(map, system, theta0, human_path, PlanStatus::BadRequest, Some(planner));
         r.reason = Some(reason);
         r
     }
 
     /// A record with no plan and no stats yet.
-    pub fn new(map: &MapRef, system: &SystemParams, theta0: f64, human_path: Vec<[f64; 2]>, status: Status, planner: &str) -> Self {
+    pub fn new(
+        map: &MapRef,
+        system: &SystemParams,
+        theta0: f64,
+        human_path: Vec<[f64; 2]>,
+        status: PlanStatus,
+        planner: Option<Planner>,
+    ) -> Self {
         Self {
             map: Some(map.label()),
             system: *system,
             theta0,
             human_path,
             status,
-            planner: planner.into(),
+            planner,
             waypoints: Vec::new(),
             robot_path: Vec::new(),
             theta_at_vertices: Vec::new(),
@@ -155,7 +131,9 @@ impl PlansFile {
 pub enum MapRef {
     File(PathBuf),
     /// A built-in floor plan: [`map::generate::generate`] with default options and this seed.
-    Generated { seed: u64 },
+    Generated {
+        seed: u64,
+    },
 }
 
 /// A map reference that cannot be resolved.
@@ -191,7 +169,9 @@ impl MapRef {
     pub fn load(&self) -> Result<Map, MapRefError> {
         match self {
             MapRef::File(p) => Ok(map::ros::load(p)?),
-            MapRef::Generated { seed } => Ok(map::generate::generate(*seed, &map::generate::FloorPlanOptions::default())?),
+            MapRef::Generated { seed } => {
+                Ok(map::generate::generate(*seed, &map::generate::FloorPlanOptions::default())?)
+            }
         }
     }
 
@@ -230,9 +210,53 @@ pub struct CasesFile {
     pub cases: Vec<serde_json::Value>,
 }
 
+/// A cases file that cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum CasesError {
+    /// The file cannot be read.
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not a cases file.
+    #[error("{path}: not a cases file (expected {{\"cases\": [...]}}): {source}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// serde's verdict.
+        source: serde_json::Error,
+    },
+}
+
+impl CasesFile {
+    /// Reads a cases file; each case stays raw until [`CasesFile::specs`].
+    ///
+    /// # Errors
+    /// [`CasesError`] when the file cannot be read or is no cases file.
+    pub fn read(path: &Path) -> Result<Self, CasesError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CasesError::Read { path: path.into(), source })?;
+        serde_json::from_str(&text).map_err(|source| CasesError::Format { path: path.into(), source })
+    }
+
+    /// Every case, parsed as far as planning needs it; a malformed one is an error message
+    /// naming its index, so that the caller decides whether it fails the file or one plan.
+    pub fn specs(&self) -> Vec<Result<CaseSpec, String>> {
+        self.cases
+            .iter()
+            .enumerate()
+            .map(|(i, raw)| CaseSpec::deserialize(raw).map_err(|e| format!("case {i}: {e}")))
+            .collect()
+    }
+}
+
 /// One case, as far as planning needs it (extra fields are ignored).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CaseSpec {
+    /// θ0 (rad).
     pub theta0: f64,
+    /// The human's path.
     pub human_path: Vec<[f64; 2]>,
 }

@@ -85,11 +85,15 @@ pub fn generate(seed: u64, opts: &FloorPlanOptions) -> Result<Map, GridError> {
 
     let bands = layout_bands(&mut rng, building, opts);
     let corridor_w = rng.random_range(opts.corridor_width.0..=opts.corridor_width.1);
-    let vx0 = rng.random_range(building.x0 + 0.3 * (building.x1 - building.x0)..building.x0 + 0.6 * (building.x1 - building.x0));
+    let vx0 = rng
+        .random_range(building.x0 + 0.3 * (building.x1 - building.x0)..building.x0 + 0.6 * (building.x1 - building.x0));
     let vertical = (vx0, vx0 + corridor_w);
     let (y_lo, y_hi) = (bands.first().map_or(building.y0, |b| b.0.y0), bands.last().map_or(building.y1, |b| b.0.y1));
     // The vertical corridor spans between the outermost corridors so it links all of them.
-    let corridor_span = bands.iter().filter(|b| b.1 == BandKind::Corridor).fold((y_hi, y_lo), |acc, b| (acc.0.min(b.0.y0), acc.1.max(b.0.y1)));
+    let corridor_span = bands
+        .iter()
+        .filter(|b| b.1 == BandKind::Corridor)
+        .fold((y_hi, y_lo), |acc, b| (acc.0.min(b.0.y0), acc.1.max(b.0.y1)));
     let vertical_rect = Rect::new(vertical.0, corridor_span.0, vertical.1, corridor_span.1);
 
     let mut furniture_spots = Vec::new();
@@ -100,11 +104,8 @@ pub fn generate(seed: u64, opts: &FloorPlanOptions) -> Result<Map, GridError> {
             }
             BandKind::Rooms { corridor_above } => {
                 let crosses = vertical_rect.y0 < band.y1 && vertical_rect.y1 > band.y0;
-                let spans: Vec<(f64, f64)> = if crosses {
-                    vec![(band.x0, vertical.0), (vertical.1, band.x1)]
-                } else {
-                    vec![(band.x0, band.x1)]
-                };
+                let spans: Vec<(f64, f64)> =
+                    if crosses { vec![(band.x0, vertical.0), (vertical.1, band.x1)] } else { vec![(band.x0, band.x1)] };
                 for (sx0, sx1) in spans {
                     for (rx0, rx1) in split_span(&mut rng, sx0, sx1, opts.room_width) {
                         let room = Rect::new(rx0, band.y0, rx1, band.y1);
@@ -266,10 +267,22 @@ fn furnish_room(canvas: &mut Canvas, rng: &mut ChaCha8Rng, inner: Rect, doors: &
     for _ in 0..n {
         let (long, short) = (rng.random_range(1.2..=1.8), rng.random_range(0.6..=0.8));
         let piece = match rng.random_range(0..4) {
-            0 => { let x = rng.random_range(inner.x0..=(inner.x1 - long).max(inner.x0)); Rect::new(x, inner.y0, x + long, inner.y0 + short) }
-            1 => { let x = rng.random_range(inner.x0..=(inner.x1 - long).max(inner.x0)); Rect::new(x, inner.y1 - short, x + long, inner.y1) }
-            2 => { let y = rng.random_range(inner.y0..=(inner.y1 - long).max(inner.y0)); Rect::new(inner.x0, y, inner.x0 + short, y + long) }
-            _ => { let y = rng.random_range(inner.y0..=(inner.y1 - long).max(inner.y0)); Rect::new(inner.x1 - short, y, inner.x1, y + long) }
+            0 => {
+                let x = rng.random_range(inner.x0..=(inner.x1 - long).max(inner.x0));
+                Rect::new(x, inner.y0, x + long, inner.y0 + short)
+            }
+            1 => {
+                let x = rng.random_range(inner.x0..=(inner.x1 - long).max(inner.x0));
+                Rect::new(x, inner.y1 - short, x + long, inner.y1)
+            }
+            2 => {
+                let y = rng.random_range(inner.y0..=(inner.y1 - long).max(inner.y0));
+                Rect::new(inner.x0, y, inner.x0 + short, y + long)
+            }
+            _ => {
+                let y = rng.random_range(inner.y0..=(inner.y1 - long).max(inner.y0));
+                Rect::new(inner.x1 - short, y, inner.x1, y + long)
+            }
         };
         if keep_clear(piece) {
             canvas.fill(piece, CellState::Occupied);
@@ -303,7 +316,9 @@ fn add_scan_noise(map: &mut Map, rng: &mut ChaCha8Rng, level: f64) {
             if before.cell(ix, iy) != CellState::Free {
                 continue;
             }
-            let near_wall = [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|(dx, dy)| before.cell(ix + dx, iy + dy) == CellState::Occupied);
+            let near_wall = [(-1, 0), (1, 0), (0, -1), (0, 1)]
+                .iter()
+                .any(|(dx, dy)| before.cell(ix + dx, iy + dy) == CellState::Occupied);
             let p = if near_wall { 0.25 * level } else { 0.0015 * level };
             if rng.random_bool(p) {
                 map.set_cell(ix, iy, CellState::Occupied);
@@ -348,8 +363,13 @@ impl Canvas {
 pub fn default_map() -> Map {
     // The default options are valid by construction, so this cannot fail; fall back to an
     // empty-looking map rather than panicking if someone breaks them.
-    generate(DEFAULT_SEED, &FloorPlanOptions::default()).unwrap_or_else(|_| {
-        Map { resolution: 0.05, origin: Point2::origin(), width: 1, height: 1, cells: vec![CellState::Unknown], source: None }
+    generate(DEFAULT_SEED, &FloorPlanOptions::default()).unwrap_or_else(|_| Map {
+        resolution: 0.05,
+        origin: Point2::origin(),
+        width: 1,
+        height: 1,
+        cells: vec![CellState::Unknown],
+        source: None,
     })
 }
 

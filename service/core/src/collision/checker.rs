@@ -111,9 +111,8 @@ impl CollisionChecker {
         let seg = system.table_length / k as f64;
         let radius = (0.5 * seg).hypot(0.5 * system.table_width);
         let mid = 0.5 * system.pivot_distance;
-        let table_circles = (0..k)
-            .map(|i| (mid - 0.5 * system.table_length + (i as f64 + 0.5) * seg, radius))
-            .collect();
+        let table_circles =
+            (0..k).map(|i| (mid - 0.5 * system.table_length + (i as f64 + 0.5) * seg, radius)).collect();
         let table_half = Vector2::new(0.5 * system.table_length + margin, 0.5 * system.table_width + margin);
         Ok(Self {
             system: *system,
@@ -214,10 +213,8 @@ impl CollisionChecker {
             return false;
         }
         let dir = q.heading();
-        let table_known_free = self
-            .table_circles
-            .iter()
-            .all(|&(offset, r)| self.point_clearance(q.human + offset * dir) >= r + m);
+        let table_known_free =
+            self.table_circles.iter().all(|&(offset, r)| self.point_clearance(q.human + offset * dir) >= r + m);
         table_known_free || self.table_clear_of_boundary(table, q.theta)
     }
 
@@ -281,7 +278,13 @@ impl TileIndex {
 
     /// Calls `test` on every boundary cell whose centre may lie within `reach` of `c`
     /// (a square query); stops and returns false as soon as `test` does.
-    fn for_each_near(&self, checker: &CollisionChecker, c: Point2<f64>, reach: f64, mut test: impl FnMut(&[f64; 2]) -> bool) -> bool {
+    fn for_each_near(
+        &self,
+        checker: &CollisionChecker,
+        c: Point2<f64>,
+        reach: f64,
+        mut test: impl FnMut(&[f64; 2]) -> bool,
+    ) -> bool {
         let tile_m = TILE as f64 * checker.res;
         let lo_x = ((c.x - reach - checker.origin.x) / tile_m).floor().max(0.0) as usize;
         let lo_y = ((c.y - reach - checker.origin.y) / tile_m).floor().max(0.0) as usize;

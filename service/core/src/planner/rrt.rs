@@ -6,10 +6,10 @@
 //! step in s with the rotation clamped to the turn-rate bound, so every edge is a legal
 //! motion and the search wastes nothing on backward or too-fast steps.
 
-use super::{Budget, NoPlanReason, PlanOutcome, PlanResult, elapsed_ms, precheck};
+use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing, precheck};
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
-use crate::plan::{Plan, PlanStats};
+use crate::plan::Plan;
 use crate::system::wrap_angle;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,15 +35,18 @@ impl Default for RrtOptions {
     }
 }
 
-/// Where the tree grows next.
+/// Where the tree grows next: the seam between plain and guided RRT.
 pub trait Sampler {
+    /// The next target state.
     fn sample(&mut self, rng: &mut ChaCha8Rng) -> State;
 }
 
 /// Plain RRT's sampler: uniform in [0, S] × [−π, π) with a goal bias towards s = S.
 #[derive(Debug, Clone, Copy)]
 pub struct UniformSampler {
+    /// S, the path's length.
     pub length: f64,
+    /// Share of samples drawn at s = S.
     pub goal_bias: f64,
 }
 
@@ -58,15 +61,94 @@ impl Sampler for UniformSampler {
     }
 }
 
-/// Plain RRT on one deviation, deterministic for a seed.
-pub fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &RrtOptions, budget: Budget, seed: u64) -> PlanResult {
-    plan_since(checker, deviation, options, budget, seed, Instant::now())
+/// Plain RRT (and, through [`Rrt::search`], any sampler on its tree), built once per
+/// checker and reused across requests: its buffers keep the capacity the largest tree so far
+/// needed, so a worker allocates nothing per request once warm.
+#[derive(Debug)]
+pub struct Rrt<'a> {
+    checker: &'a CollisionChecker,
+    options: RrtOptions,
+    nodes: Vec<Node>,
+    path: Vec<Node>,
 }
 
-/// [`plan`] for a request that began at `start` (time already spent counts against the budget).
-pub fn plan_since(checker: &CollisionChecker, deviation: &Deviation, options: &RrtOptions, budget: Budget, seed: u64, start: Instant) -> PlanResult {
-    let mut sampler = UniformSampler { length: deviation.path.length(), goal_bias: options.goal_bias };
-    search(checker, deviation, options, budget, seed, &mut sampler, &[], start)
+impl<'a> Rrt<'a> {
+    /// A planner on `checker`'s map and footprint.
+    pub fn new(checker: &'a CollisionChecker, options: RrtOptions) -> Self {
+        Self { checker, options, nodes: Vec::new(), path: Vec::new() }
+    }
+
+    /// The options it plans with.
+    pub fn options(&self) -> &RrtOptions {
+        &self.options
+    }
+
+    /// Plain RRT on one deviation, deterministic for `search.seed`.
+    pub fn solve(&mut self, deviation: &Deviation, search: &Search) -> PlanResult {
+        let mut sampler = UniformSampler { length: deviation.path().length(), goal_bias: self.options.goal_bias };
+        self.search(deviation, search, &mut sampler, &[], Timing::from_now())
+    }
+
+    /// The shared RRT loop. `guess` (waypoints from s = 0, e.g. a network's prediction) is
+    /// tried first as a chain of edges; `timing` says when the request began, so that time
+    /// spent before the search (inference) shows in `time_ms`.
+    pub fn search(
+        &mut self,
+        deviation: &Deviation,
+        search: &Search,
+        sampler: &mut dyn Sampler,
+        guess: &[State],
+        timing: Timing,
+    ) -> PlanResult {
+        let planner = timing.planner;
+        let mut motion = MotionChecker::new(self.checker, deviation.path());
+        let finish = |outcome, motion: &MotionChecker, iterations, tree_size: usize| PlanResult {
+            outcome,
+            stats: timing.stats(iterations, tree_size as u64, motion.checks),
+            planner,
+            fallback: None,
+        };
+        let c0 = match precheck(&mut motion, deviation) {
+            Ok(c) => c,
+            Err(outcome) => return finish(outcome, &motion, 0, 0),
+        };
+        let options = self.options;
+        let length = deviation.path().length();
+        let max_turn = self.checker.system().max_turn_rate;
+        let lever = self.checker.system().pivot_distance;
+        let mut rng = ChaCha8Rng::seed_from_u64(search.seed);
+        let nodes = &mut self.nodes;
+        nodes.clear();
+        nodes.push(Node { state: State::new(0.0, deviation.theta0()), parent: u32::MAX, clearance: c0 });
+
+        // The guess first: follow it as far as it stays free.
+        if let Some(goal) = follow_guess(&mut motion, nodes, guess, length) {
+            let plan = extract_plan(&mut motion, nodes, &mut self.path, goal, &options, &mut rng);
+            return finish(PlanOutcome::Found(plan), &motion, 0, nodes.len());
+        }
+
+        let mut iterations = 0u64;
+        while iterations < search.max_iterations {
+            if iterations.is_multiple_of(16) && Instant::now() >= search.deadline {
+                let outcome = PlanOutcome::NoPlan { reason: NoPlanReason::TimeBudget };
+                return finish(outcome, &motion, iterations, nodes.len());
+            }
+            iterations += 1;
+            let target = sampler.sample(&mut rng);
+            let Some(near) = nearest(nodes, target, lever) else { continue };
+            let from = nodes[near];
+            let new = steer(from.state, target, options.step, max_turn, length);
+            let Some(clearance) = motion.motion_free(from.state, from.clearance, new) else { continue };
+            nodes.push(Node { state: new, parent: near as u32, clearance });
+            if new.s >= length {
+                let goal = nodes.len() - 1;
+                let plan = extract_plan(&mut motion, nodes, &mut self.path, goal, &options, &mut rng);
+                return finish(PlanOutcome::Found(plan), &motion, iterations, nodes.len());
+            }
+        }
+        let outcome = PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget };
+        finish(outcome, &motion, iterations, nodes.len())
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -74,73 +156,6 @@ struct Node {
     state: State,
     parent: u32,
     clearance: f64,
-}
-
-/// The shared RRT loop. `initial_guess` (waypoints from s = 0, e.g. a network's prediction)
-/// is tried first as a chain of edges; `start` is when the request began, so that time spent
-/// before the search (inference) counts against the budget and in `time_ms`.
-#[allow(clippy::too_many_arguments)]
-pub fn search(
-    checker: &CollisionChecker,
-    deviation: &Deviation,
-    options: &RrtOptions,
-    budget: Budget,
-    seed: u64,
-    sampler: &mut dyn Sampler,
-    initial_guess: &[State],
-    start: Instant,
-) -> PlanResult {
-    let mut motion = MotionChecker::new(checker, &deviation.path);
-    let finish = |outcome, motion: &MotionChecker, iterations, tree_size| PlanResult {
-        outcome,
-        stats: PlanStats {
-            time_ms: elapsed_ms(start),
-            inference_ms: None,
-            iterations,
-            tree_size,
-            collision_checks: motion.checks,
-        },
-        fallback: None,
-    };
-    let c0 = match precheck(&mut motion, deviation) {
-        Ok(c) => c,
-        Err(outcome) => return finish(outcome, &motion, 0, 0),
-    };
-    let length = deviation.path.length();
-    let max_turn = checker.system().max_turn_rate;
-    let lever = checker.system().pivot_distance;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut nodes = vec![Node { state: State::new(0.0, deviation.theta0), parent: u32::MAX, clearance: c0 }];
-
-    // The guess first: follow it as far as it stays free.
-    if let Some(goal) = follow_guess(&mut motion, &mut nodes, initial_guess, length) {
-        let plan = extract_plan(&mut motion, &nodes, goal, options, &mut rng);
-        let n = nodes.len() as u64;
-        return finish(PlanOutcome::Found(plan), &motion, 0, n);
-    }
-
-    let mut iterations = 0u64;
-    while iterations < budget.max_iterations {
-        if iterations.is_multiple_of(16) && start.elapsed() >= budget.time {
-            let n = nodes.len() as u64;
-            return finish(PlanOutcome::NoPlan { reason: NoPlanReason::TimeBudget }, &motion, iterations, n);
-        }
-        iterations += 1;
-        let target = sampler.sample(&mut rng);
-        let Some(near) = nearest(&nodes, target, lever) else { continue };
-        let from = nodes[near];
-        let new = steer(from.state, target, options.step, max_turn, length);
-        let Some(clearance) = motion.motion_free(from.state, from.clearance, new) else { continue };
-        nodes.push(Node { state: new, parent: near as u32, clearance });
-        if new.s >= length {
-            let goal = nodes.len() - 1;
-            let plan = extract_plan(&mut motion, &nodes, goal, options, &mut rng);
-            let n = nodes.len() as u64;
-            return finish(PlanOutcome::Found(plan), &motion, iterations, n);
-        }
-    }
-    let n = nodes.len() as u64;
-    finish(PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget }, &motion, iterations, n)
 }
 
 /// The node nearest to `target` among those strictly behind it in s.
@@ -193,8 +208,15 @@ fn follow_guess(motion: &mut MotionChecker, nodes: &mut Vec<Node>, guess: &[Stat
 }
 
 /// The root-to-goal path, shortcut by random re-connections that stay free.
-fn extract_plan(motion: &mut MotionChecker, nodes: &[Node], goal: usize, options: &RrtOptions, rng: &mut ChaCha8Rng) -> Plan {
-    let mut path = Vec::new();
+fn extract_plan(
+    motion: &mut MotionChecker,
+    nodes: &[Node],
+    path: &mut Vec<Node>,
+    goal: usize,
+    options: &RrtOptions,
+    rng: &mut ChaCha8Rng,
+) -> Plan {
+    path.clear();
     let mut i = goal;
     while i != u32::MAX as usize {
         path.push(nodes[i]);

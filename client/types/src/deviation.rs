@@ -1,0 +1,210 @@
+//! Deviation events (SPEC §5): the start orientation and the human's deviated path,
+//! validated once — by the client before it sends, by the server when it reads — into a type
+//! that every planner trusts without checking again.
+
+use crate::vocabulary::ErrorReason;
+use nalgebra::Point2;
+use serde::ser::{Serialize, SerializeStruct, Serializer};
+
+/// Most points a human path may have (SPEC §5): what a request carries and a planner takes.
+pub const MAX_PATH_POINTS: usize = 64;
+
+/// Why a deviation event is not a well-formed request.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    /// A number is NaN or infinite.
+    #[error("`{field}` must be finite (got {value})")]
+    NotFinite {
+        /// `theta0` or `human_path`.
+        what: &'static str,
+        /// The exact value's name, e.g. `human_path[3].y`.
+        field: String,
+        /// What it was.
+        value: f64,
+    },
+    /// The path has fewer than 2 points: a start and at least one point to walk to.
+    #[error("the human path needs at least 2 points, its start p_h(0) and one more (got {0})")]
+    TooFewPoints(usize),
+    /// The path has more than [`MAX_PATH_POINTS`] points.
+    #[error("the human path has {0} points; at most {MAX_PATH_POINTS} are allowed")]
+    TooManyPoints(usize),
+    /// The path's length is not a finite positive number (all points equal, or it overflows).
+    #[error("the human path's length must be a finite number > 0")]
+    ZeroLength,
+}
+
+impl InputError {
+    /// The reason a server sends back with `bad_request` for this error.
+    #[must_use]
+    pub fn reason(&self) -> ErrorReason {
+        match self {
+            Self::NotFinite { .. } => ErrorReason::NonFinite,
+            Self::TooFewPoints(0) | Self::ZeroLength => ErrorReason::EmptyPath,
+            Self::TooFewPoints(_) => ErrorReason::TooFewPoints,
+            Self::TooManyPoints(_) => ErrorReason::PathTooLong,
+        }
+    }
+}
+
+/// The human's deviated path: a polyline with its arc-length parametrisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HumanPath {
+    points: Vec<Point2<f64>>,
+    /// `cumulative[i]` = arc length from the start to vertex i.
+    cumulative: Vec<f64>,
+}
+
+impl HumanPath {
+    /// Validates a polyline: 2 to [`MAX_PATH_POINTS`] finite points and a finite positive
+    /// length.
+    ///
+    /// # Errors
+    /// The first [`InputError`] that applies.
+    pub fn new(points: Vec<Point2<f64>>) -> Result<Self, InputError> {
+        if points.len() < 2 {
+            return Err(InputError::TooFewPoints(points.len()));
+        }
+        if points.len() > MAX_PATH_POINTS {
+            return Err(InputError::TooManyPoints(points.len()));
+        }
+        for (i, p) in points.iter().enumerate() {
+            for (axis, value) in [("x", p.x), ("y", p.y)] {
+                if !value.is_finite() {
+                    let field = format!("human_path[{i}].{axis}");
+                    return Err(InputError::NotFinite { what: "human_path", field, value });
+                }
+            }
+        }
+        let mut cumulative = Vec::with_capacity(points.len());
+        let mut s = 0.0;
+        cumulative.push(0.0);
+        for w in points.windows(2) {
+            s += (w[1] - w[0]).norm();
+            cumulative.push(s);
+        }
+        if !(s > 0.0 && s.is_finite()) {
+            return Err(InputError::ZeroLength);
+        }
+        Ok(Self { points, cumulative })
+    }
+
+    /// The vertices p_h(0), …, p_h(T).
+    pub fn points(&self) -> &[Point2<f64>] {
+        &self.points
+    }
+
+    /// Total arc length S.
+    pub fn length(&self) -> f64 {
+        self.cumulative.last().copied().unwrap_or(0.0)
+    }
+
+    /// Arc length at each vertex.
+    pub fn vertex_s(&self) -> &[f64] {
+        &self.cumulative
+    }
+
+    /// p_h(s), clamped to [0, S].
+    pub fn point_at(&self, s: f64) -> Point2<f64> {
+        let s = s.clamp(0.0, self.length());
+        // First vertex whose arc length reaches s; the segment ending there contains s.
+        let i = self.cumulative.partition_point(|&c| c < s).clamp(1, self.points.len() - 1);
+        let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
+        let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
+        self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
+    }
+
+    /// p_h(0), the human's position when the deviation begins.
+    pub fn start(&self) -> Point2<f64> {
+        self.points[0]
+    }
+
+    /// The vertices as `[x, y]` pairs, as JSON and the wire carry them.
+    pub fn to_pairs(&self) -> Vec<[f64; 2]> {
+        self.points.iter().map(|p| [p.x, p.y]).collect()
+    }
+}
+
+/// A deviation event: the system's orientation when it begins and the human's deviated path.
+/// Only [`Deviation::new`] and [`Deviation::from_pairs`] make one, so every value is valid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Deviation {
+    theta0: f64,
+    path: HumanPath,
+}
+
+impl Deviation {
+    /// Validates raw input (θ0 and the path's points).
+    ///
+    /// # Errors
+    /// The first [`InputError`] that applies.
+    pub fn new(theta0: f64, points: Vec<Point2<f64>>) -> Result<Self, InputError> {
+        if !theta0.is_finite() {
+            return Err(InputError::NotFinite { what: "theta0", field: "theta0".into(), value: theta0 });
+        }
+        Ok(Self { theta0, path: HumanPath::new(points)? })
+    }
+
+    /// From `[[x, y], ...]` pairs as they come in JSON or over the wire.
+    ///
+    /// # Errors
+    /// The first [`InputError`] that applies.
+    pub fn from_pairs(theta0: f64, points: &[[f64; 2]]) -> Result<Self, InputError> {
+        Self::new(theta0, points.iter().map(|&p| Point2::from(p)).collect())
+    }
+
+    /// θ0, the orientation when the deviation begins (rad).
+    pub fn theta0(&self) -> f64 {
+        self.theta0
+    }
+
+    /// The human's path.
+    pub fn path(&self) -> &HumanPath {
+        &self.path
+    }
+}
+
+impl Serialize for Deviation {
+    /// As SPEC §10 names the fields: `theta0` and `human_path`.
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut s = serializer.serialize_struct("Deviation", 2)?;
+        s.serialize_field("theta0", &self.theta0)?;
+        s.serialize_field("human_path", &self.path.to_pairs())?;
+        s.end()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arc_length_interpolation() {
+        let p = HumanPath::new(vec![Point2::new(0.0, 0.0), Point2::new(3.0, 0.0), Point2::new(3.0, 4.0)]).unwrap();
+        assert_eq!(p.length(), 7.0);
+        assert_eq!(p.point_at(1.5), Point2::new(1.5, 0.0));
+        assert_eq!(p.point_at(5.0), Point2::new(3.0, 2.0));
+        assert_eq!(p.point_at(99.0), Point2::new(3.0, 4.0));
+        assert_eq!(p.point_at(0.0), Point2::new(0.0, 0.0));
+    }
+
+    #[test]
+    fn bad_paths_are_typed_errors() {
+        assert_eq!(HumanPath::new(vec![Point2::origin()]).unwrap_err(), InputError::TooFewPoints(1));
+        assert_eq!(HumanPath::new(vec![Point2::origin(); 65]).unwrap_err(), InputError::TooManyPoints(65));
+        assert_eq!(HumanPath::new(vec![Point2::origin(); 3]).unwrap_err(), InputError::ZeroLength);
+        assert!(matches!(
+            HumanPath::new(vec![Point2::origin(), Point2::new(f64::NAN, 0.0)]),
+            Err(InputError::NotFinite { ref field, .. }) if field == "human_path[1].x"
+        ));
+        assert!(matches!(Deviation::new(f64::INFINITY, vec![]), Err(InputError::NotFinite { what: "theta0", .. })));
+        // Overflowing lengths are not lengths.
+        assert_eq!(Deviation::from_pairs(0.0, &[[-f64::MAX, 0.0], [f64::MAX, 0.0]]), Err(InputError::ZeroLength));
+    }
+
+    #[test]
+    fn reasons_name_what_is_wrong() {
+        assert_eq!(InputError::TooFewPoints(0).reason(), ErrorReason::EmptyPath);
+        assert_eq!(InputError::TooFewPoints(1).reason(), ErrorReason::TooFewPoints);
+        assert_eq!(InputError::TooManyPoints(65).reason(), ErrorReason::PathTooLong);
+    }
+}

@@ -1,0 +1,192 @@
+//! Guided RRT (SPEC §7, the paper's method): the same tree as [`super::rrt`], but a share of
+//! the samples is drawn near the predicted orientation, θ ~ N(θ̂(s), σ²), and the predicted
+//! sequence itself is tried first. The prediction may come from GuidanceNet or anywhere else;
+//! a wrong one only costs time — every edge is still checked, so plans stay valid.
+
+use super::rrt::{Rrt, RrtOptions, Sampler, UniformSampler};
+use super::{PlanResult, Search, Timing, elapsed_ms};
+use crate::collision::{CollisionChecker, State};
+use crate::deviation::Deviation;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use tandem_types::Planner;
+
+/// Settings of the guided RRT.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GuidedOptions {
+    /// Share of samples drawn near the prediction; the rest are plain RRT's.
+    pub guided_share: f64,
+    /// Standard deviation of θ around the prediction (rad).
+    pub sigma: f64,
+    /// The RRT it grows, and its fallback.
+    pub rrt: RrtOptions,
+}
+
+impl Default for GuidedOptions {
+    fn default() -> Self {
+        // Chosen on the shipped model's validation buildings (generated seeds 113, 114;
+        // `tandem eval --guided-share --sigma`): 0.7/0.25 concentrated the tree on a wrong
+        // prediction (search 3× slower than plain RRT); 0.5/0.5 left the search as fast as
+        // plain RRT's and was best on the slowest tenth.
+        Self { guided_share: 0.5, sigma: 0.5, rrt: RrtOptions::default() }
+    }
+}
+
+/// A prediction that does not fit its deviation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GuidanceError {
+    /// Not one orientation per path vertex.
+    #[error("the prediction has {got} orientations for a path of {want} vertices")]
+    Length {
+        /// Orientations given.
+        got: usize,
+        /// Path vertices.
+        want: usize,
+    },
+    /// NaN or infinite.
+    #[error("the prediction holds a non-finite orientation")]
+    NotFinite,
+}
+
+/// θ̂(s): the predicted orientation at each path vertex, interpolated linearly in s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Guidance {
+    vertex_s: Vec<f64>,
+    theta: Vec<f64>,
+}
+
+impl Guidance {
+    /// Checks that `theta_at_vertices` fits `deviation`.
+    ///
+    /// # Errors
+    /// [`GuidanceError`] when it does not.
+    pub fn new(deviation: &Deviation, theta_at_vertices: Vec<f64>) -> Result<Self, GuidanceError> {
+        let vertex_s = deviation.path().vertex_s().to_vec();
+        if theta_at_vertices.len() != vertex_s.len() {
+            return Err(GuidanceError::Length { got: theta_at_vertices.len(), want: vertex_s.len() });
+        }
+        if theta_at_vertices.iter().any(|t| !t.is_finite()) {
+            return Err(GuidanceError::NotFinite);
+        }
+        Ok(Self { vertex_s, theta: theta_at_vertices })
+    }
+
+    /// θ̂(s), clamped to the path's ends.
+    pub fn at(&self, s: f64) -> f64 {
+        let i = self.vertex_s.partition_point(|&v| v < s).clamp(1, self.vertex_s.len() - 1);
+        let (s0, s1) = (self.vertex_s[i - 1], self.vertex_s[i]);
+        let t = if s1 > s0 { ((s - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 1.0 };
+        self.theta[i - 1] + t * (self.theta[i] - self.theta[i - 1])
+    }
+
+    /// The predicted sequence as waypoints (the vertices after the start).
+    fn waypoints(&self) -> Vec<State> {
+        self.vertex_s.iter().zip(&self.theta).skip(1).map(|(&s, &t)| State::new(s, t)).collect()
+    }
+}
+
+/// Draws near θ̂(s) with probability `share`, else like plain RRT.
+#[derive(Debug)]
+struct GuidedSampler<'a> {
+    guidance: &'a Guidance,
+    uniform: UniformSampler,
+    share: f64,
+    sigma: f64,
+}
+
+impl Sampler for GuidedSampler<'_> {
+    fn sample(&mut self, rng: &mut ChaCha8Rng) -> State {
+        if !rng.random_bool(self.share.clamp(0.0, 1.0)) {
+            return self.uniform.sample(rng);
+        }
+        let s = rng.random_range(0.0..=self.uniform.length);
+        // Box–Muller: one standard normal from two uniforms.
+        let (u1, u2): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random());
+        let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        State::new(s, self.guidance.at(s) + self.sigma * normal)
+    }
+}
+
+/// Predicts the system's orientation at each vertex of a deviation's human path: the guided
+/// planner's oracle (GuidanceNet in the service crate; anything else in tests).
+pub trait Predictor: Sync {
+    /// θ̂ at each path vertex, world frame, unwrapped, starting at θ0.
+    ///
+    /// # Errors
+    /// A sentence on why no prediction could be made; the guided planner then falls back.
+    fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String>;
+}
+
+/// Why the guided planner handed a request to plain RRT.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FallbackReason {
+    /// No model is loaded.
+    #[error("no guidance model loaded")]
+    NoModel,
+    /// The predictor failed.
+    #[error("the prediction failed: {0}")]
+    PredictionFailed(String),
+    /// The prediction does not fit the deviation.
+    #[error("the prediction is unusable: {0}")]
+    BadPrediction(#[from] GuidanceError),
+}
+
+/// Guided RRT: asks its predictor for θ̂, then grows plain RRT's tree with the guided
+/// sampler. Without a predictor, or when the prediction fails, plain RRT with the same
+/// options answers and the result says why ([`PlanResult::fallback`]).
+#[derive(Debug)]
+pub struct Guided<'a> {
+    rrt: Rrt<'a>,
+    predictor: Option<&'a dyn Predictor>,
+    options: GuidedOptions,
+}
+
+impl std::fmt::Debug for dyn Predictor + '_ {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Predictor")
+    }
+}
+
+impl<'a> Guided<'a> {
+    /// A guided planner on `checker` that asks `predictor` (none: always plain RRT).
+    pub fn new(checker: &'a CollisionChecker, predictor: Option<&'a dyn Predictor>, options: GuidedOptions) -> Self {
+        Self { rrt: Rrt::new(checker, options.rrt), predictor, options }
+    }
+
+    /// Guided RRT on one deviation; its time includes the inference (SPEC §7).
+    pub fn solve(&mut self, deviation: &Deviation, search: &Search) -> PlanResult {
+        let started = Instant::now();
+        match self.guidance(deviation) {
+            Ok(guidance) => {
+                let timing = Timing { started, inference_ms: Some(elapsed_ms(started)), planner: Planner::Guided };
+                let uniform =
+                    UniformSampler { length: deviation.path().length(), goal_bias: self.options.rrt.goal_bias };
+                let mut sampler = GuidedSampler {
+                    guidance: &guidance,
+                    uniform,
+                    share: self.options.guided_share,
+                    sigma: self.options.sigma,
+                };
+                self.rrt.search(deviation, search, &mut sampler, &guidance.waypoints(), timing)
+            }
+            Err(why) => {
+                tracing::debug!(%why, "guided planner unavailable: plain RRT answers");
+                let mut sampler =
+                    UniformSampler { length: deviation.path().length(), goal_bias: self.options.rrt.goal_bias };
+                let timing = Timing { started, inference_ms: None, planner: Planner::Rrt };
+                let mut result = self.rrt.search(deviation, search, &mut sampler, &[], timing);
+                result.fallback = Some(why);
+                result
+            }
+        }
+    }
+
+    fn guidance(&self, deviation: &Deviation) -> Result<Guidance, FallbackReason> {
+        let predictor = self.predictor.ok_or(FallbackReason::NoModel)?;
+        let theta = predictor.predict(deviation).map_err(FallbackReason::PredictionFailed)?;
+        Ok(Guidance::new(deviation, theta)?)
+    }
+}

@@ -1,0 +1,253 @@
+//! Planners: plain RRT and guided RRT (SPEC §7), the lattice reference search, and what they
+//! share — the request ([`Search`]), the answer ([`PlanResult`]) and the one place a result's
+//! status comes from ([`PlanResult::status`]).
+//!
+//! Each planner is an object built once per collision checker and reused across requests
+//! (`Rrt::new(&checker, options)`, then `rrt.solve(&deviation, &search)`); [`AnyPlanner`]
+//! holds whichever one a [`PlannerConfig`] names.
+
+pub mod guided;
+pub mod lattice;
+pub mod rrt;
+
+pub use guided::{FallbackReason, Guided, GuidedOptions, Predictor};
+pub use lattice::{Lattice, LatticeOptions};
+pub use rrt::{Rrt, RrtOptions};
+
+use crate::collision::{CollisionChecker, MotionChecker, State};
+use crate::deviation::Deviation;
+use crate::plan::{Plan, PlanStats};
+use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
+use tandem_types::{PlanStatus, Planner};
+
+/// The iteration budget of a search unless the caller gives another.
+pub const DEFAULT_MAX_ITERATIONS: u64 = 100_000;
+
+/// What one solve may spend, and its seed. The deadline is absolute, so that time spent
+/// before the search (a network's inference) counts against it without any bookkeeping.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Search {
+    /// Seed of the planner's randomness: the same seed gives the same plan.
+    pub seed: u64,
+    /// The search gives up at this instant (`no_plan`, reason time budget).
+    pub deadline: Instant,
+    /// The search gives up after this many iterations.
+    pub max_iterations: u64,
+}
+
+impl Search {
+    /// A search that may take `budget` from now, seed 0, [`DEFAULT_MAX_ITERATIONS`].
+    pub fn within(budget: Duration) -> Self {
+        let now = Instant::now();
+        let deadline = now.checked_add(budget).unwrap_or(now + Duration::from_secs(86_400 * 365));
+        Self { seed: 0, deadline, max_iterations: DEFAULT_MAX_ITERATIONS }
+    }
+
+    /// A search bounded by iterations alone (no clock), so that it is deterministic whatever
+    /// the machine: for tests and training labels.
+    pub fn iterations(max_iterations: u64) -> Self {
+        Self { max_iterations, ..Self::within(Duration::from_secs(86_400 * 365)) }
+    }
+
+    /// The same search with `seed`.
+    #[must_use]
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+}
+
+/// How a planning request ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanOutcome {
+    /// A valid plan.
+    Found(Plan),
+    /// q0 itself is not free: no plan exists.
+    StartInCollision,
+    /// The human's own disc hits an obstacle at arc length `s`: no plan exists.
+    HumanPathBlocked {
+        /// Arc length of the first blocked sample (m).
+        s: f64,
+    },
+    /// The planner ran out of time or iterations (or, for the lattice, found none).
+    NoPlan {
+        /// Which limit it hit.
+        reason: NoPlanReason,
+    },
+}
+
+/// Why no plan came back although the deviation may be feasible.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NoPlanReason {
+    /// The deadline passed.
+    TimeBudget,
+    /// The iteration budget ran out.
+    IterationBudget,
+    /// The lattice search exhausted every reachable state.
+    Exhausted,
+    /// The lattice would exceed its node limit.
+    TooLarge,
+}
+
+impl NoPlanReason {
+    /// A sentence for plan JSON's `reason`.
+    pub fn describe(self) -> &'static str {
+        match self {
+            NoPlanReason::TimeBudget => "time budget exhausted",
+            NoPlanReason::IterationBudget => "iteration budget exhausted",
+            NoPlanReason::Exhausted => "no backup path exists at the lattice's resolution",
+            NoPlanReason::TooLarge => "the lattice would exceed its node limit",
+        }
+    }
+}
+
+/// A planner's answer: the outcome, what it cost, and who answered.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanResult {
+    /// What came of it.
+    pub outcome: PlanOutcome,
+    /// What it cost.
+    pub stats: PlanStats,
+    /// The planner that produced the outcome (plain RRT when the guided one fell back).
+    pub planner: Planner,
+    /// Set when the guided planner could not run and plain RRT answered instead: why.
+    pub fallback: Option<FallbackReason>,
+}
+
+impl PlanResult {
+    /// The plan, if one was found.
+    pub fn plan(&self) -> Option<&Plan> {
+        match &self.outcome {
+            PlanOutcome::Found(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The SPEC §10 status of this result — the one derivation every output uses (wire,
+    /// plan JSON, load records).
+    pub fn status(&self) -> PlanStatus {
+        match (&self.outcome, &self.fallback) {
+            (PlanOutcome::Found(_), None) => PlanStatus::Ok,
+            (PlanOutcome::Found(_), Some(_)) => PlanStatus::Fallback,
+            (PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. }, _) => PlanStatus::Infeasible,
+            (PlanOutcome::NoPlan { .. }, _) => PlanStatus::NoPlan,
+        }
+    }
+
+    /// A sentence on why there is no plan (or why the fallback answered); `None` for `ok`.
+    pub fn reason(&self) -> Option<String> {
+        match &self.outcome {
+            PlanOutcome::Found(_) => self.fallback.as_ref().map(|why| format!("found by plain RRT: {why}")),
+            PlanOutcome::StartInCollision => Some("the start configuration is not free".into()),
+            PlanOutcome::HumanPathBlocked { s } => Some(format!("the human's own path is blocked at s = {s:.2} m")),
+            PlanOutcome::NoPlan { reason } => Some(reason.describe().into()),
+        }
+    }
+}
+
+/// Which planner to build, with its options: one enum instead of parallel option structs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerConfig {
+    /// Plain RRT.
+    Rrt(RrtOptions),
+    /// Guided RRT (its RRT options are those its fallback uses too).
+    Guided(GuidedOptions),
+    /// The lattice yardstick.
+    Lattice(LatticeOptions),
+}
+
+impl PlannerConfig {
+    /// The default configuration of `planner`.
+    pub fn default_for(planner: Planner) -> Self {
+        match planner {
+            Planner::Rrt => Self::Rrt(RrtOptions::default()),
+            Planner::Guided => Self::Guided(GuidedOptions::default()),
+            Planner::Lattice => Self::Lattice(LatticeOptions::default()),
+        }
+    }
+
+    /// The planner it configures.
+    pub fn planner(&self) -> Planner {
+        match self {
+            Self::Rrt(_) => Planner::Rrt,
+            Self::Guided(_) => Planner::Guided,
+            Self::Lattice(_) => Planner::Lattice,
+        }
+    }
+}
+
+/// Whichever planner a [`PlannerConfig`] names, for callers that choose at run time.
+#[derive(Debug)]
+pub enum AnyPlanner<'a> {
+    /// Plain RRT.
+    Rrt(Rrt<'a>),
+    /// Guided RRT.
+    Guided(Guided<'a>),
+    /// The lattice.
+    Lattice(Lattice<'a>),
+}
+
+impl<'a> AnyPlanner<'a> {
+    /// Builds the planner `config` names on `checker`. `predictor` serves the guided planner,
+    /// which without one answers with plain RRT and says so ([`FallbackReason::NoModel`]).
+    pub fn new(checker: &'a CollisionChecker, config: &PlannerConfig, predictor: Option<&'a dyn Predictor>) -> Self {
+        match *config {
+            PlannerConfig::Rrt(options) => Self::Rrt(Rrt::new(checker, options)),
+            PlannerConfig::Guided(options) => Self::Guided(Guided::new(checker, predictor, options)),
+            PlannerConfig::Lattice(options) => Self::Lattice(Lattice::new(checker, options)),
+        }
+    }
+
+    /// Plans one deviation (the lattice ignores `search`: it is a yardstick, not real-time).
+    pub fn solve(&mut self, deviation: &Deviation, search: &Search) -> PlanResult {
+        match self {
+            Self::Rrt(p) => p.solve(deviation, search),
+            Self::Guided(p) => p.solve(deviation, search),
+            Self::Lattice(p) => p.solve(deviation),
+        }
+    }
+}
+
+/// When a request began and what came before the search, so that a planner's stats are
+/// built once, with the inference already in them.
+#[derive(Debug, Clone, Copy)]
+pub struct Timing {
+    /// When the request began.
+    pub started: Instant,
+    /// The network's inference time, for the guided planner.
+    pub inference_ms: Option<f64>,
+    /// The planner the result is credited to.
+    pub planner: Planner,
+}
+
+impl Timing {
+    /// Plain RRT, starting now.
+    pub fn from_now() -> Self {
+        Self { started: Instant::now(), inference_ms: None, planner: Planner::Rrt }
+    }
+
+    fn stats(&self, iterations: u64, tree_size: u64, collision_checks: u64) -> PlanStats {
+        PlanStats {
+            time_ms: elapsed_ms(self.started),
+            inference_ms: self.inference_ms,
+            iterations,
+            tree_size,
+            collision_checks,
+        }
+    }
+}
+
+/// The checks that decide "no plan exists" before any search: q0 free, the human's path free.
+/// Returns the start's certified clearance when the search may go on.
+pub(crate) fn precheck(motion: &mut MotionChecker, deviation: &Deviation) -> Result<f64, PlanOutcome> {
+    let c0 = motion.state_clearance(State::new(0.0, deviation.theta0())).ok_or(PlanOutcome::StartInCollision)?;
+    motion.human_path_free().map_err(|s| PlanOutcome::HumanPathBlocked { s })?;
+    Ok(c0)
+}
+
+/// Milliseconds since `start`.
+pub(crate) fn elapsed_ms(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
+}
