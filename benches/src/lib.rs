@@ -1,6 +1,8 @@
 //! Criterion benchmarks of Tandem's hot paths live in `benches/`; run them with
 //! `cargo bench -p tandem-benches`. This library holds what they share.
 
+#![warn(missing_docs)]
+
 use tandem_core::map::Map;
 
 /// The map a benchmark runs on: `TANDEM_BENCH_MAP` if set, else `default` (a path relative

@@ -11,6 +11,8 @@
 //! - [`dataset`]: the on-disk dataset (manifest + safetensors shards);
 //! - [`train`](mod@train): training with Adam ([`adam`]: fused, in place), validation and checkpoint saving.
 
+#![warn(missing_docs)]
+
 pub mod adam;
 pub mod batch;
 pub mod config;

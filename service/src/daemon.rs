@@ -34,6 +34,7 @@ use tracing::{debug, error, info, info_span, warn};
 pub struct DaemonOptions {
     /// Service name (`tandem/<service>/...` in iceoryx2).
     pub service: String,
+    /// Most clients connected at once; fixed when the service is created.
     pub max_clients: usize,
     /// The answer must leave this long before the deadline (IPC and wake-up time).
     pub response_margin: Duration,
@@ -78,8 +79,11 @@ impl Default for DaemonOptions {
 /// What a daemon run did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ServeSummary {
+    /// Requests received.
     pub requests: u64,
+    /// Answers sent.
     pub answered: u64,
+    /// Answers that could not be delivered (logged as errors).
     pub send_failures: u64,
 }
 

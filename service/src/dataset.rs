@@ -30,6 +30,7 @@ pub enum LabelPlanner {
 }
 
 impl LabelPlanner {
+    /// The name the dataset's manifest records as `label_planner`.
     pub fn name(self) -> &'static str {
         match self {
             LabelPlanner::Lattice => "lattice",
@@ -41,10 +42,13 @@ impl LabelPlanner {
 /// How a dataset is drawn.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DatasetOptions {
+    /// Local windows drawn in each floor plan.
     pub windows_per_map: usize,
     /// Window size, start and path counts per window, and deviation lengths.
     pub sampling: SamplingOptions,
+    /// The planner that labels the samples.
     pub labels: LabelPlanner,
+    /// Seed of every window's random stream (with the map and window index).
     pub seed: u64,
     /// Windows per shard file.
     pub windows_per_shard: usize,
@@ -53,7 +57,9 @@ pub struct DatasetOptions {
 /// One unit of work: window `window` of map `map`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WindowTask {
+    /// Index of the map in the run's map list.
     pub map: usize,
+    /// Index of the window in that map.
     pub window: usize,
 }
 
@@ -74,6 +80,7 @@ pub fn shard_plan(maps: usize, options: &DatasetOptions, shard: (usize, usize)) 
 /// What one window produced.
 #[derive(Debug, Clone, Default)]
 pub struct WindowSamples {
+    /// The labelled samples.
     pub samples: Vec<Sample>,
     /// Deviations drawn (labelled or not).
     pub drawn: usize,

@@ -37,7 +37,9 @@ pub struct Run {
 /// One planner at one deviation length.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PlannerStats {
+    /// Runs (deviations × seeds).
     pub runs: usize,
+    /// Share of runs in which the planner found a plan itself (a fallback's plan does not count).
     pub success_rate: f64,
     /// Share of runs solved with no search iteration: for the guided planner, by the
     /// predicted sequence alone.
@@ -49,7 +51,9 @@ pub struct PlannerStats {
     /// The search alone: time minus inference (failures count as the budget), to show
     /// where a guided run's time goes.
     pub search_ms: Option<Quantiles>,
+    /// Search iterations per run.
     pub iterations: Option<Quantiles>,
+    /// Configuration checks per run.
     pub collision_checks: Option<Quantiles>,
     /// GuidanceNet inference, image rendering included (guided only).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -91,7 +95,9 @@ pub struct Comparison {
     pub length: Option<u32>,
     /// Feasible deviations (the lattice found a plan) compared.
     pub cases: usize,
+    /// Plain RRT.
     pub rrt: PlannerStats,
+    /// Guided RRT, inference included.
     pub guided: PlannerStats,
     /// Median plain-RRT time over median guided time.
     pub speedup: Option<f64>,
@@ -107,11 +113,17 @@ pub struct Comparison {
 /// The speedup where plain RRT needs the most time.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Slowest {
+    /// Deviations in the selection.
     pub cases: usize,
+    /// Plain RRT's median time on them (ms; failures count as the budget).
     pub rrt_median_ms: f64,
+    /// Guided RRT's median time on them (ms; failures count as the budget).
     pub guided_median_ms: f64,
+    /// `rrt_median_ms / guided_median_ms`.
     pub speedup: f64,
+    /// Plain RRT's success rate on them.
     pub rrt_success_rate: f64,
+    /// Guided RRT's success rate on them.
     pub guided_success_rate: f64,
 }
 
@@ -181,12 +193,16 @@ fn slowest(rrt: &[&Run], guided: &[&Run], budget_ms: f64, cut_at: f64) -> Option
 /// over the vertices after the first (θ̂(0) = θ0 by construction).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AngularError {
+    /// Vertices compared.
     pub vertices: usize,
+    /// Mean error (degrees).
     pub mean_deg: f64,
+    /// Median error (degrees).
     pub median_deg: f64,
 }
 
 impl AngularError {
+    /// The error over `(predicted, label)` θ sequences; `None` when no vertex is compared.
     pub fn of(pairs: &[(Vec<f64>, Vec<f64>)]) -> Option<Self> {
         let errors: Vec<f64> = pairs
             .iter()

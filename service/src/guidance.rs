@@ -50,7 +50,9 @@ fn path_pairs(deviation: &Deviation) -> Vec<[f64; 2]> {
 /// GuidanceNet on one map: what the guided planner calls once per deviation.
 #[derive(Debug, Clone, Copy)]
 pub struct NetPredictor<'a> {
+    /// The trained network.
     pub model: &'a GuidanceModel,
+    /// The map its input images are cropped from.
     pub map: &'a Map,
 }
 

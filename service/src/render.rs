@@ -32,12 +32,21 @@ impl Default for RenderOptions {
 /// Why a picture could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
+    /// No plans were given.
     #[error("nothing to draw: no plans given")]
     Empty,
+    /// The picture file could not be written.
     #[error("{path}: cannot write picture: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The picture file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The SVG could not be turned into a PNG.
     #[error("cannot rasterise picture: {0}")]
     Raster(String),
+    /// The output file's extension is neither `.png` nor `.svg`.
     #[error("unsupported picture format `{0}` (use .png or .svg)")]
     Format(String),
 }

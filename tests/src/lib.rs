@@ -4,6 +4,8 @@
 //! code with the planner's fast collision path: it reads cell states from the map and does
 //! its own geometry, in the most literal way.
 
+#![warn(missing_docs)]
+
 pub mod reference;
 
 use std::path::PathBuf;

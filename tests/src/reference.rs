@@ -15,21 +15,38 @@ const EPS: f64 = 1e-9;
 /// Why a plan is not valid.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Violation {
+    /// The plan is not well formed — a bad human path, no waypoints, not from (0, θ0), not to
+    /// s = S, a non-finite value, s not strictly increasing: which.
     Malformed(String),
-    TurnRate { segment: usize, rate: f64 },
-    Collision { s: f64, theta: f64 },
+    /// A segment turns faster than `max_turn_rate` (SPEC §6, rule 2).
+    TurnRate {
+        /// Index k of the segment (θ_k → θ_{k+1}).
+        segment: usize,
+        /// Its |Δθ|/Δs (rad per metre).
+        rate: f64,
+    },
+    /// The sweep found a configuration that is not free (SPEC §6, rule 1).
+    Collision {
+        /// Arc length of the blocked sample (m).
+        s: f64,
+        /// Its orientation (rad).
+        theta: f64,
+    },
 }
 
 /// The slow checker of one map and footprint.
 #[derive(Debug)]
 pub struct ReferenceChecker<'a> {
+    /// The map whose cells it reads.
     pub map: &'a Map,
+    /// The footprint.
     pub system: SystemParams,
     /// Largest footprint-point move between sweep samples (m).
     pub sweep: f64,
 }
 
 impl<'a> ReferenceChecker<'a> {
+    /// A checker with the default 5 mm sweep.
     pub fn new(map: &'a Map, system: SystemParams) -> Self {
         Self { map, system, sweep: 0.005 }
     }

@@ -24,6 +24,7 @@ pub struct SamplingOptions {
     pub lengths: Vec<u32>,
     /// Start configurations per window and paths per start.
     pub starts_per_window: usize,
+    /// Deviated paths drawn from each start configuration.
     pub paths_per_start: usize,
     /// Give up on a window or start after this many rejected draws.
     pub max_tries: usize,
@@ -45,7 +46,9 @@ impl Default for SamplingOptions {
 /// One sampled deviation event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SampledCase {
+    /// The start orientation θ0 (rad, from the human to the robot); the start configuration is free.
     pub theta0: f64,
+    /// The human's deviated path p_h(0..T), world frame (m), 1 m per step.
     pub human_path: Vec<[f64; 2]>,
     /// Deviation length l (m).
     pub length: f64,
@@ -54,6 +57,8 @@ pub struct SampledCase {
 }
 
 impl SampledCase {
+    /// The case as a validated [`Deviation`]; `None` if it is not a well-formed one (a case
+    /// read back from an edited file, say).
     pub fn deviation(&self) -> Option<Deviation> {
         Deviation::from_pairs(self.theta0, &self.human_path).ok()
     }
@@ -62,12 +67,22 @@ impl SampledCase {
 /// Why no cases could be drawn.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SamplingError {
+    /// Every cell blocks: there is nowhere to put a window or a start.
     #[error("the map has no free cell")]
     NoFreeSpace,
+    /// The draws gave up before `wanted` cases were found.
     #[error(
         "found only {found} of {wanted} cases after {tries} windows: the map has too little free space for the footprint"
     )]
-    TooFewCases { found: usize, wanted: usize, tries: usize },
+    TooFewCases {
+        /// Cases drawn.
+        found: usize,
+        /// Cases asked for.
+        wanted: usize,
+        /// Windows tried.
+        tries: usize,
+    },
+    /// [`SamplingOptions::lengths`] is empty.
     #[error("no deviation lengths given")]
     NoLengths,
 }

@@ -39,6 +39,7 @@ pub struct PlanRecord {
     /// Index of the case in its cases file.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub case: Option<usize>,
+    /// The planner's seed, so that a run can be repeated.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub seed: Option<u64>,
     /// End-to-end latency seen by a client (`tandem load`).
@@ -113,12 +114,22 @@ impl PlanRecord {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum PlansFile {
-    Cases { cases: Vec<PlanRecord> },
-    Plans { plans: Vec<PlanRecord> },
+    /// `{"cases": [...]}`.
+    Cases {
+        /// The plans.
+        cases: Vec<PlanRecord>,
+    },
+    /// `{"plans": [...]}`.
+    Plans {
+        /// The plans.
+        plans: Vec<PlanRecord>,
+    },
+    /// A bare JSON list.
     List(Vec<PlanRecord>),
 }
 
 impl PlansFile {
+    /// The plans, whichever shape held them.
     pub fn into_records(self) -> Vec<PlanRecord> {
         match self {
             PlansFile::Cases { cases: plans } | PlansFile::Plans { plans } | PlansFile::List(plans) => plans,
@@ -129,9 +140,11 @@ impl PlansFile {
 /// Where a map came from, so that plans can name it and readers can load it again.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MapRef {
+    /// A ROS map YAML file.
     File(PathBuf),
     /// A built-in floor plan: [`map::generate::generate`] with default options and this seed.
     Generated {
+        /// The floor plan's seed.
         seed: u64,
     },
 }
@@ -139,15 +152,19 @@ pub enum MapRef {
 /// A map reference that cannot be resolved.
 #[derive(Debug, thiserror::Error)]
 pub enum MapRefError {
+    /// The map file cannot be loaded.
     #[error(transparent)]
     Map(#[from] map::ros::MapError),
+    /// The floor plan generator refused its options.
     #[error("cannot generate floor plan: {0}")]
     Generate(#[from] map::GridError),
+    /// A `generated:` label that is not `generated:seed=N`.
     #[error("bad map reference `{0}`: expected a YAML path or `generated:seed=N`")]
     Bad(String),
 }
 
 impl MapRef {
+    /// Reads a label: `generated:seed=N`, else a YAML path. The inverse of [`MapRef::label`].
     pub fn parse(s: &str) -> Result<Self, MapRefError> {
         match s.strip_prefix("generated:") {
             Some(rest) => rest
@@ -159,6 +176,7 @@ impl MapRef {
         }
     }
 
+    /// What a plan's `map` field holds for this map: the path, or `generated:seed=N`.
     pub fn label(&self) -> String {
         match self {
             MapRef::File(p) => p.display().to_string(),
@@ -166,6 +184,7 @@ impl MapRef {
         }
     }
 
+    /// Loads the file, or generates the floor plan again (same seed, same map).
     pub fn load(&self) -> Result<Map, MapRefError> {
         match self {
             MapRef::File(p) => Ok(map::ros::load(p)?),
@@ -201,12 +220,16 @@ impl MapRef {
 /// malformed case becomes one `bad_request` plan, not a failed file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CasesFile {
+    /// The map the cases were drawn on, as a [`MapRef`] label.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<String>,
+    /// The footprint the cases were drawn for (their start and path are free for it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub system: Option<SystemParams>,
+    /// The seed the cases were drawn with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// The deviation events, each a JSON object with `theta0` and `human_path`.
     pub cases: Vec<serde_json::Value>,
 }
 

@@ -11,6 +11,7 @@ pub struct SystemParams {
     pub pivot_distance: f64,
     /// Table rectangle along θ, centred at the pivots' midpoint (m).
     pub table_length: f64,
+    /// Table rectangle across θ (m).
     pub table_width: f64,
     /// Disc at the human's pivot (m).
     pub human_radius: f64,
@@ -37,7 +38,9 @@ impl Default for SystemParams {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("system: `{field}` must be a finite number > 0 (got {value})")]
 pub struct SystemError {
+    /// The parameter's name in [`SystemParams`].
     pub field: &'static str,
+    /// What it was.
     pub value: f64,
 }
 
@@ -76,11 +79,14 @@ impl SystemParams {
 /// A configuration q = (p_h, θ): the human's pivot and the direction from human to robot.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Configuration {
+    /// The human's pivot p_h, world frame (m).
     pub human: Point2<f64>,
+    /// θ: direction from the human to the robot (rad, counter-clockwise from +x).
     pub theta: f64,
 }
 
 impl Configuration {
+    /// The configuration (p_h, θ).
     pub fn new(human: Point2<f64>, theta: f64) -> Self {
         Self { human, theta }
     }

@@ -42,8 +42,11 @@ impl Default for CheckerOptions {
 /// Bad checker settings.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CheckerError {
+    /// The safety margin is not a positive finite number: without a margin > 0 the motion
+    /// check could not sample (SPEC §6).
     #[error("safety_margin must be finite and > 0 (got {0})")]
     BadMargin(f64),
+    /// A footprint parameter is bad.
     #[error(transparent)]
     System(#[from] crate::system::SystemError),
 }
@@ -130,9 +133,11 @@ impl CollisionChecker {
         })
     }
 
+    /// The footprint it checks.
     pub fn system(&self) -> &SystemParams {
         &self.system
     }
+    /// The margin (m) every part of the footprint is inflated by.
     pub fn safety_margin(&self) -> f64 {
         self.margin
     }

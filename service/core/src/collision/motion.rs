@@ -14,11 +14,14 @@ use crate::system::Configuration;
 /// A point of the planning space: arc length along the human path and orientation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct State {
+    /// Arc length s along the human path (m), in [0, S].
     pub s: f64,
+    /// Orientation θ (rad, from the human to the robot), unwrapped.
     pub theta: f64,
 }
 
 impl State {
+    /// The state (s, θ).
     pub fn new(s: f64, theta: f64) -> Self {
         Self { s, theta }
     }
@@ -34,17 +37,21 @@ pub struct MotionChecker<'a> {
 }
 
 impl<'a> MotionChecker<'a> {
+    /// A checker of motions along `path`, with no checks counted yet.
     pub fn new(checker: &'a CollisionChecker, path: &'a HumanPath) -> Self {
         Self { checker, path, checks: 0 }
     }
 
+    /// The configuration checker it counts calls to.
     pub fn checker(&self) -> &'a CollisionChecker {
         self.checker
     }
+    /// The human path that s is measured along.
     pub fn path(&self) -> &'a HumanPath {
         self.path
     }
 
+    /// The configuration (p_h(s), θ) of a state. Not counted: nothing is checked.
     pub fn configuration(&self, st: State) -> Configuration {
         Configuration::new(self.path.point_at(st.s), st.theta)
     }

@@ -17,13 +17,19 @@ use serde::{Deserialize, Serialize};
 pub struct FloorPlanOptions {
     /// Size of the whole image, building plus an unknown margin around it.
     pub width: f64,
+    /// The same along y (`width` is along x).
     pub height: f64,
+    /// Cell side of the grid.
     pub resolution: f64,
+    /// Thickness of every wall, outer and inner.
     pub wall_thickness: f64,
     /// Corridor widths are drawn from this range.
     pub corridor_width: (f64, f64),
+    /// Room depths (across the band, from the corridor) are drawn from this range.
     pub room_depth: (f64, f64),
+    /// Room widths (along the corridor) are drawn from this range.
     pub room_width: (f64, f64),
+    /// Door widths are drawn from this range.
     pub door_width: (f64, f64),
     /// Desks, tables and cabinets in rooms, bins in corridors.
     pub furniture: bool,

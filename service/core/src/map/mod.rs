@@ -13,8 +13,11 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
 pub enum CellState {
+    /// Known free: p < `free_thresh`.
     Free = 0,
+    /// Known occupied: p > `occupied_thresh`.
     Occupied = 1,
+    /// Neither; blocks like an obstacle, since nothing says it is free.
     Unknown = 2,
 }
 
@@ -44,14 +47,31 @@ pub struct Map {
 /// A window's placement did not fit any cell of the map.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GridError {
+    /// The grid has no cell.
     #[error("a map must have at least one cell (got {width} x {height})")]
-    Empty { width: usize, height: usize },
+    Empty {
+        /// Columns asked for.
+        width: usize,
+        /// Rows asked for.
+        height: usize,
+    },
+    /// The cell side is not a positive finite number.
     #[error("resolution must be finite and > 0 (got {0})")]
     BadResolution(f64),
+    /// The origin's x or y is NaN or infinite.
     #[error("origin must be finite (got {0}, {1})")]
     BadOrigin(f64, f64),
+    /// The cell vector's length is not `width * height`.
     #[error("{cells} cells given for a {width} x {height} grid")]
-    SizeMismatch { cells: usize, width: usize, height: usize },
+    SizeMismatch {
+        /// Cells given.
+        cells: usize,
+        /// Columns.
+        width: usize,
+        /// Rows.
+        height: usize,
+    },
+    /// A window's side is not a positive finite number.
     #[error("window size must be finite and > 0 (got {0})")]
     BadWindow(f64),
 }
@@ -100,6 +120,7 @@ impl Map {
         Self::from_cells(width, height, resolution, origin, vec![state; width * height])
     }
 
+    /// Side of a cell (m).
     pub fn resolution(&self) -> f64 {
         self.resolution
     }
@@ -107,9 +128,11 @@ impl Map {
     pub fn origin(&self) -> Point2<f64> {
         self.origin
     }
+    /// Columns (cells along x).
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Rows (cells along y).
     pub fn height(&self) -> usize {
         self.height
     }

@@ -9,34 +9,97 @@ use std::path::{Path, PathBuf};
 /// where one is at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum MapError {
+    /// A file could not be read.
     #[error("{path}: cannot read: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The YAML file does not parse, or is not a mapping.
     #[error("{path}: not valid YAML: {message}")]
-    Yaml { path: PathBuf, message: String },
+    Yaml {
+        /// The YAML file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A required field is absent.
     #[error("{path}: missing field `{field}`")]
-    MissingField { path: PathBuf, field: &'static str },
+    MissingField {
+        /// The YAML file.
+        path: PathBuf,
+        /// The field's name.
+        field: &'static str,
+    },
+    /// A field has a value SPEC §3 does not allow.
     #[error("{path}: `{field}` {message}")]
-    BadField { path: PathBuf, field: &'static str, message: String },
+    BadField {
+        /// The YAML file.
+        path: PathBuf,
+        /// The field's name.
+        field: &'static str,
+        /// What is wrong with it and what it got.
+        message: String,
+    },
+    /// `origin` has a yaw other than 0, which SPEC §3 lets us refuse.
     #[error("{path}: `origin` yaw must be 0 (got {yaw}); rotated maps are not supported — rotate the image instead")]
-    UnsupportedYaw { path: PathBuf, yaw: f64 },
+    UnsupportedYaw {
+        /// The YAML file.
+        path: PathBuf,
+        /// The yaw given (rad).
+        yaw: f64,
+    },
+    /// A `mode` other than `trinary` or `scale` (e.g. `raw`).
     #[error("{path}: `mode: {mode}` is not supported (use trinary or scale)")]
-    UnsupportedMode { path: PathBuf, mode: String },
+    UnsupportedMode {
+        /// The YAML file.
+        path: PathBuf,
+        /// The mode given.
+        mode: String,
+    },
+    /// The image that `image` names does not exist.
     #[error("{path}: image file not found (named by `image` in {yaml})")]
-    MissingImage { path: PathBuf, yaml: PathBuf },
+    MissingImage {
+        /// Where the image was looked for (relative paths resolved against the YAML's folder).
+        path: PathBuf,
+        /// The YAML file that names it.
+        yaml: PathBuf,
+    },
+    /// The image exists but does not decode, or is not 8-bit grey or RGB.
     #[error("{path}: unreadable image: {message}")]
-    BadImage { path: PathBuf, message: String },
+    BadImage {
+        /// The image file.
+        path: PathBuf,
+        /// The decoder's message.
+        message: String,
+    },
+    /// The image and metadata do not make a valid grid.
     #[error("{path}: {source}")]
-    Grid { path: PathBuf, source: GridError },
+    Grid {
+        /// The image file.
+        path: PathBuf,
+        /// What is wrong with the grid.
+        source: GridError,
+    },
 }
 
 /// The fields of a map YAML that matter, validated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapMetadata {
+    /// The image file, as written in the YAML (relative to the YAML's folder unless absolute).
     pub image: PathBuf,
+    /// Cell side (m), > 0.
     pub resolution: f64,
+    /// `[x, y, yaw]`: world position of the lower-left corner of the lower-left pixel (m), and
+    /// a yaw that must be 0.
     pub origin: [f64; 3],
+    /// Whether occupancy is v/255 rather than (255 − v)/255.
     pub negate: bool,
+    /// Occupancy above which a pixel is occupied.
     pub occupied_thresh: f64,
+    /// Occupancy below which a pixel is free; in between, unknown.
     pub free_thresh: f64,
 }
 
