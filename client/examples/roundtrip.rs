@@ -24,15 +24,11 @@ use tandem_client::{
 };
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    sorted.get(rank.min(sorted.len() - 1)).copied().unwrap_or(f64::NAN)
+    tandem_types::stats::quantile(sorted, p / 100.0).unwrap_or(f64::NAN)
 }
 
-fn summary(label: &str, mut us: Vec<f64>) {
-    us.sort_by(f64::total_cmp);
+fn summary(label: &str, us: Vec<f64>) {
+    let us = tandem_types::stats::sorted_finite(us);
     println!(
         "{label}: n={} p50={:.1} µs p90={:.1} µs p99={:.1} µs max={:.1} µs",
         us.len(),

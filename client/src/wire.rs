@@ -732,6 +732,21 @@ mod tests {
         );
     }
 
+    /// Regression: a 1-point path used to pass the wire and come back `empty_path` from the
+    /// planner; the wire now accepts exactly what the planners accept.
+    #[test]
+    fn a_one_point_path_is_refused_at_the_client_and_at_the_server() {
+        assert_eq!(DeviationEvent::new(0.0, straight_path(1), deadline()), Err(WireError::TooFewPoints { len: 1 }));
+        let mut raw =
+            DeviationEvent::new(0.0, straight_path(3), deadline()).unwrap().to_request(RequestId(1), MonoTime::now());
+        raw.path_len = 1;
+        let err = DeviationEvent::try_from(&raw).unwrap_err();
+        assert_eq!(err, WireError::TooFewPoints { len: 1 });
+        assert_eq!(err.reason(), ErrorReason::TooFewPoints);
+        // A path of equal points has no length: refused the same way on both sides.
+        assert_eq!(DeviationEvent::new(0.0, vec![[1.0, 1.0]; 3], deadline()), Err(WireError::ZeroLength));
+    }
+
     #[test]
     fn raw_request_rejects_every_invalid_input() {
         let good =

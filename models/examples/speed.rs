@@ -12,22 +12,18 @@ use tandem_models::params::init_params;
 use tandem_models::{GuidanceModel, InputConventions, Sample, TrainConfig, TrainProgress, train};
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted.get(i).copied().unwrap_or(f64::NAN)
+    tandem_types::stats::quantile(sorted, p).unwrap_or(f64::NAN)
 }
 
 fn time_calls(n: usize, mut f: impl FnMut()) -> (f64, f64) {
     for _ in 0..n / 10 {
         f();
     }
-    let mut t: Vec<f64> = (0..n)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
+    let t = tandem_types::stats::sorted_finite((0..n).map(|_| {
+        let s = Instant::now();
+        f();
+        s.elapsed().as_secs_f64() * 1e3
+    }));
     (percentile(&t, 0.5), percentile(&t, 0.95))
 }
 

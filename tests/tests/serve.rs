@@ -122,11 +122,12 @@ fn bad_requests_get_bad_request_and_the_service_keeps_serving() {
 
     let good = event(case, Duration::from_secs(5)).to_request(RequestId(0), MonoTime::now());
     type Fault = (&'static str, fn(&mut DeviationRequest), ErrorReason);
-    let faults: [Fault; 5] = [
+    let faults: [Fault; 6] = [
         ("NaN θ0", |r| r.theta0 = f64::NAN, ErrorReason::NonFinite),
         ("infinite point", |r| r.path[1][0] = f64::INFINITY, ErrorReason::NonFinite),
         ("too many points", |r| r.path_len = 65, ErrorReason::PathTooLong),
         ("empty path", |r| r.path_len = 0, ErrorReason::EmptyPath),
+        ("one point", |r| r.path_len = 1, ErrorReason::TooFewPoints),
         (
             "deadline in the past",
             |r| r.deadline_ns = MonoTime::now().as_nanos() - 1_000_000,

@@ -23,8 +23,7 @@ pub mod map;
 pub mod plan;
 pub mod planner;
 pub mod record;
-pub mod stats;
 pub mod system;
 
 pub use tandem_types::{ErrorReason, PlanStatus, Planner};
-pub use tandem_types::{deviation, vocabulary};
+pub use tandem_types::{deviation, stats, vocabulary};

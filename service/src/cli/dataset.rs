@@ -158,7 +158,7 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
         maps: map_refs.iter().map(MapRef::label).collect(),
         counts,
         seed: args.seed,
-        footprint: serde_json::json!({ "system": system, "safety_margin": args.footprint.margin }),
+        footprint: serde_json::to_value(Footprint { system, safety_margin: args.footprint.margin })?,
         label_planner: args.labels.name().to_string(),
         input_conventions: conventions,
         max_steps,
@@ -181,4 +181,11 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
         args.out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The footprint a dataset's labels were planned for, as its manifest records it.
+#[derive(Debug, serde::Serialize)]
+struct Footprint {
+    system: tandem_core::system::SystemParams,
+    safety_margin: f64,
 }

@@ -38,18 +38,43 @@ fn split_by_building(samples: Vec<Sample>, maps: &[String], val: &BTreeSet<Strin
     samples.into_iter().partition(|s| maps.get(s.map_index as usize).is_none_or(|m| !val.contains(m)))
 }
 
-fn manifest_summary(dirs: &[PathBuf], manifests: &[Manifest]) -> serde_json::Value {
-    let Some(m) = manifests.first() else { return serde_json::Value::Null };
-    serde_json::json!({
-        "dirs": dirs,
-        "commands": manifests.iter().filter_map(|m| m.command.clone()).collect::<Vec<_>>(),
-        "maps": m.maps,
-        "seed": m.seed,
-        "label_planner": m.label_planner,
-        "footprint": m.footprint,
-        "samples": manifests.iter().map(|m| m.num_samples).sum::<usize>(),
-        "counts": manifests.iter().map(|m| &m.counts).collect::<Vec<_>>(),
+/// What a model card records of the data it was trained on.
+#[derive(Debug, serde::Serialize)]
+struct DataSummary<'a> {
+    dirs: &'a [PathBuf],
+    commands: Vec<String>,
+    maps: &'a [String],
+    seed: u64,
+    label_planner: &'a str,
+    footprint: &'a serde_json::Value,
+    samples: usize,
+    counts: Vec<&'a std::collections::BTreeMap<String, u64>>,
+}
+
+fn manifest_summary<'a>(dirs: &'a [PathBuf], manifests: &'a [Manifest]) -> Option<DataSummary<'a>> {
+    let m = manifests.first()?;
+    Some(DataSummary {
+        dirs,
+        commands: manifests.iter().filter_map(|m| m.command.clone()).collect(),
+        maps: &m.maps,
+        seed: m.seed,
+        label_planner: &m.label_planner,
+        footprint: &m.footprint,
+        samples: manifests.iter().map(|m| m.num_samples).sum(),
+        counts: manifests.iter().map(|m| &m.counts).collect(),
     })
+}
+
+/// The `metadata` of the model card: how the model came about.
+#[derive(Debug, serde::Serialize)]
+struct TrainingRecord<'a> {
+    command: String,
+    data: Option<DataSummary<'a>>,
+    validation_data: &'a serde_json::Value,
+    train_maps: Vec<&'a str>,
+    validation_maps: Vec<&'a str>,
+    train_samples: usize,
+    validation_samples: usize,
 }
 
 pub fn run(args: TrainArgs) -> Result<ExitCode> {
@@ -79,7 +104,7 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         if val_manifests.first().is_some_and(|m| m.input_conventions != manifest.input_conventions) {
             bail!("the validation data was rendered with other input conventions");
         }
-        let summary = manifest_summary(&args.val_data, &val_manifests);
+        let summary = serde_json::to_value(manifest_summary(&args.val_data, &val_manifests))?;
         (samples, val_samples, vm, summary)
     };
     if val_set.is_empty() {
@@ -99,15 +124,15 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         batch_size: args.batch,
         learning_rate: args.lr,
         seed: args.seed,
-        metadata: serde_json::json!({
-            "command": super::command_line(),
-            "data": manifest_summary(&args.data, &manifests),
-            "validation_data": val_summary,
-            "train_maps": train_maps,
-            "validation_maps": val_maps,
-            "train_samples": train_set.len(),
-            "validation_samples": val_set.len(),
-        }),
+        metadata: serde_json::to_value(TrainingRecord {
+            command: super::command_line(),
+            data: manifest_summary(&args.data, &manifests),
+            validation_data: &val_summary,
+            train_maps: train_maps.iter().map(|m| m.as_str()).collect(),
+            validation_maps: val_maps.iter().map(|m| m.as_str()).collect(),
+            train_samples: train_set.len(),
+            validation_samples: val_set.len(),
+        })?,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
