@@ -80,6 +80,7 @@ fn main() -> Result<(), Box<dyn Error>> {
             theta_at_vertices: vec![1.5; 4],
             stats: PlanStats::default(),
             reason: None,
+            reach_s: None,
         };
         let response = PlanResponse::from_plan(RequestId(0), &plan).map_err(|e| e.to_string())?;
         endpoint.publish_heartbeat().map_err(|e| e.to_string())?;

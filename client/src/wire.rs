@@ -247,7 +247,7 @@ pub struct RequestHeader {
 /// A plan (SPEC §6, §10) as it travels from server to client.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tandem::PlanResponse.v1")]
+#[type_name("tandem::PlanResponse.v2")]
 pub struct PlanResponse {
     /// The id of the request this answers.
     pub request_id: u64,
@@ -263,6 +263,14 @@ pub struct PlanResponse {
     pub iterations: u64,
     /// Collision checks.
     pub collision_checks: u64,
+    /// With `infeasible` (or `no_plan`): the largest s the system certainly reaches (m);
+    /// valid when [`response_flags::REACH_S`] is set.
+    pub reach_s: f64,
+    /// A lower bound on the plan's smallest clearance (m); valid with
+    /// [`response_flags::MIN_CLEARANCE`].
+    pub min_clearance: f64,
+    /// Σ|Δθ| of the plan (rad); valid with [`response_flags::TOTAL_ROTATION`].
+    pub total_rotation: f64,
     /// Waypoints `[s, θ]`; only the first `waypoint_len` are used.
     pub waypoints: [[f64; 2]; MAX_WAYPOINTS],
     /// The robot's pivot `[x, y]` at each waypoint; the first `waypoint_len` are used.
@@ -279,8 +287,22 @@ pub struct PlanResponse {
     pub planner: u8,
     /// [`ErrorReason::code`], 0 = none.
     pub reason: u8,
+    /// Which optional values are set, and `below_margin` ([`response_flags`]).
+    pub flags: u8,
     /// Explicit padding, always zero.
-    pub reserved: [u8; 5],
+    pub reserved: [u8; 4],
+}
+
+/// Bits of [`PlanResponse::flags`].
+pub mod response_flags {
+    /// `reach_s` holds a value.
+    pub const REACH_S: u8 = 1;
+    /// `min_clearance` holds a value.
+    pub const MIN_CLEARANCE: u8 = 2;
+    /// The plan could not keep the service's safety margin (it is valid, closer than asked).
+    pub const BELOW_MARGIN: u8 = 4;
+    /// `total_rotation` holds a value.
+    pub const TOTAL_ROTATION: u8 = 8;
 }
 
 impl PlanResponse {
@@ -293,6 +315,9 @@ impl PlanResponse {
         inference_ms: 0.0,
         iterations: 0,
         collision_checks: 0,
+        reach_s: 0.0,
+        min_clearance: 0.0,
+        total_rotation: 0.0,
         waypoints: [[0.0; 2]; MAX_WAYPOINTS],
         robot_path: [[0.0; 2]; MAX_WAYPOINTS],
         theta_at_vertices: [0.0; MAX_PATH_POINTS],
@@ -301,7 +326,8 @@ impl PlanResponse {
         status: 0,
         planner: 0,
         reason: 0,
-        reserved: [0; 5],
+        flags: 0,
+        reserved: [0; 4],
     };
 
     /// A `bad_request` answer to `request_id` with its reason.
@@ -329,6 +355,13 @@ impl PlanResponse {
             status: plan.status.code(),
             planner: plan.planner.map_or(0, Planner::code),
             reason: plan.reason.map_or(0, ErrorReason::code),
+            reach_s: plan.reach_s.unwrap_or(0.0),
+            min_clearance: plan.stats.min_clearance.unwrap_or(0.0),
+            total_rotation: plan.stats.total_rotation.unwrap_or(0.0),
+            flags: flag(plan.reach_s.is_some(), response_flags::REACH_S)
+                | flag(plan.stats.min_clearance.is_some(), response_flags::MIN_CLEARANCE)
+                | flag(plan.stats.below_margin, response_flags::BELOW_MARGIN)
+                | flag(plan.stats.total_rotation.is_some(), response_flags::TOTAL_ROTATION),
             ..Self::ZEROED
         };
         for (slot, &(s, theta)) in out.waypoints.iter_mut().zip(&plan.waypoints) {
@@ -345,6 +378,10 @@ impl PlanResponse {
         out.vertex_len = u32::try_from(plan.theta_at_vertices.len()).unwrap_or(0);
         Ok(out)
     }
+}
+
+const fn flag(on: bool, bit: u8) -> u8 {
+    if on { bit } else { 0 }
 }
 
 impl Default for PlanResponse {
@@ -536,6 +573,15 @@ pub struct PlanStats {
     /// When the server sent the response (monotonic ns; 0 = unknown).
     #[serde(default)]
     pub sent_at_ns: u64,
+    /// A lower bound on the plan's smallest clearance (m), where the planner knows it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_clearance: Option<f64>,
+    /// The plan is valid but could not keep the safety margin (SPEC §6).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub below_margin: bool,
+    /// Σ|Δθ| of the plan (rad), where the planner knows it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub total_rotation: Option<f64>,
 }
 
 /// A backup plan (SPEC §6) with the fields of the interchange format (SPEC §10).
@@ -556,9 +602,13 @@ pub struct BackupPlan {
     pub theta_at_vertices: Vec<f64>,
     /// Effort and time stamps.
     pub stats: PlanStats,
-    /// Why the request failed, for `bad_request` (and optionally other failures).
+    /// Why the request failed, for `bad_request`, or why no plan exists, for `infeasible`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<ErrorReason>,
+    /// With `infeasible`/`no_plan`: the largest s the system certainly reaches (m), i.e. how
+    /// far the robot may follow before it must stop.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reach_s: Option<f64>,
 }
 
 impl BackupPlan {
@@ -573,6 +623,7 @@ impl BackupPlan {
             theta_at_vertices: Vec::new(),
             stats: PlanStats::default(),
             reason,
+            reach_s: None,
         }
     }
 
@@ -612,6 +663,15 @@ impl BackupPlan {
         }
         finite(|| "stats.time_ms".to_owned(), self.stats.time_ms)?;
         finite(|| "stats.inference_ms".to_owned(), self.stats.inference_ms)?;
+        for (field, value) in [
+            ("reach_s", self.reach_s),
+            ("stats.min_clearance", self.stats.min_clearance),
+            ("stats.total_rotation", self.stats.total_rotation),
+        ] {
+            if let Some(v) = value {
+                finite(|| field.to_owned(), v)?;
+            }
+        }
         Ok(())
     }
 }
@@ -648,8 +708,12 @@ impl TryFrom<&PlanResponse> for BackupPlan {
                 collision_checks: raw.collision_checks,
                 received_at_ns: raw.received_at_ns,
                 sent_at_ns: raw.sent_at_ns,
+                min_clearance: (raw.flags & response_flags::MIN_CLEARANCE != 0).then_some(raw.min_clearance),
+                below_margin: raw.flags & response_flags::BELOW_MARGIN != 0,
+                total_rotation: (raw.flags & response_flags::TOTAL_ROTATION != 0).then_some(raw.total_rotation),
             },
             reason,
+            reach_s: (raw.flags & response_flags::REACH_S != 0).then_some(raw.reach_s),
         };
         plan.validate()?;
         Ok(plan)
@@ -682,9 +746,24 @@ mod tests {
                 collision_checks: 900,
                 received_at_ns: 11,
                 sent_at_ns: 22,
+                min_clearance: Some(0.12),
+                below_margin: false,
+                total_rotation: Some(0.65),
             },
             reason: None,
+            reach_s: None,
         }
+    }
+
+    #[test]
+    fn infeasible_answers_carry_their_reason_and_reach() {
+        let mut plan = BackupPlan::without_path(PlanStatus::Infeasible, Some(ErrorReason::NoPassage));
+        plan.reach_s = Some(1.75);
+        plan.stats.below_margin = true;
+        let raw = PlanResponse::from_plan(RequestId(3), &plan).unwrap();
+        assert_eq!(BackupPlan::try_from(&raw).unwrap(), plan);
+        plan.reach_s = Some(f64::NAN);
+        assert!(matches!(PlanResponse::from_plan(RequestId(3), &plan), Err(WireError::NonFinite { .. })));
     }
 
     #[test]

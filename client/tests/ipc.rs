@@ -139,6 +139,7 @@ fn echo_plan(event: &DeviationEvent) -> BackupPlan {
             ..PlanStats::default()
         },
         reason: None,
+        reach_s: None,
     }
 }
 

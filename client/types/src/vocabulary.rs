@@ -127,7 +127,8 @@ vocabulary_enum! {
 }
 
 vocabulary_enum! {
-    /// Why a request was refused or failed, carried with `bad_request`.
+    /// Why a request was refused (with `bad_request`) or why no plan can exist (with
+    /// `infeasible`: `start_blocked`, `path_blocked`, `no_passage`, SPEC §10).
     ErrorReason, "error reason" {
         /// The human path had no point, or has zero length.
         EmptyPath = 1, "empty_path",
@@ -149,6 +150,12 @@ vocabulary_enum! {
         Unsupported = 9, "unsupported",
         /// The human path had one point: a deviation needs a start and at least one more.
         TooFewPoints = 10, "too_few_points",
+        /// Infeasible: q0 itself is not free.
+        StartBlocked = 11, "start_blocked",
+        /// Infeasible: the human's own disc hits an obstacle along the path.
+        PathBlocked = 12, "path_blocked",
+        /// Infeasible: start and human path are free, but no orientation profile passes.
+        NoPassage = 13, "no_passage",
     }
 }
 

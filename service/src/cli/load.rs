@@ -229,6 +229,8 @@ struct Summary {
     /// Latency minus the server's own time (ms): the IPC and wake-up share.
     ipc_ms: Option<Tail>,
     statuses: BTreeMap<String, u64>,
+    /// Why the lost requests got no answer, by error message.
+    errors: BTreeMap<String, u64>,
     /// `no_plan` answers use the whole budget by design, so they and the plans tell
     /// different stories.
     latency_ms_by_status: BTreeMap<String, Tail>,
@@ -238,6 +240,7 @@ impl Summary {
     fn of(outcomes: &[Outcome]) -> Self {
         let (mut latency, mut ipc) = (Vec::new(), Vec::new());
         let mut statuses: BTreeMap<String, u64> = BTreeMap::new();
+        let mut errors: BTreeMap<String, u64> = BTreeMap::new();
         let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
         let (mut answered, mut lost, mut missed) = (0u64, 0u64, 0u64);
         for o in outcomes {
@@ -251,7 +254,11 @@ impl Summary {
                     latency.push(l.as_secs_f64() * 1e3);
                     ipc.push(l.saturating_sub(server).as_secs_f64() * 1e3);
                 }
-                _ => lost += 1,
+                (Err(e), _) => {
+                    lost += 1;
+                    *errors.entry(e.clone()).or_default() += 1;
+                }
+                (Ok(_), None) => lost += 1,
             }
         }
         Self {
@@ -262,6 +269,7 @@ impl Summary {
             latency_ms: Tail::of(&latency),
             ipc_ms: Tail::of(&ipc),
             statuses,
+            errors,
             latency_ms_by_status: by_status.into_iter().filter_map(|(s, v)| Some((s, Tail::of(&v)?))).collect(),
         }
     }

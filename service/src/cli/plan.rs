@@ -13,7 +13,7 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
-use tandem_core::planner::{AnyPlanner, DEFAULT_MAX_ITERATIONS, PlannerConfig, Predictor, Search};
+use tandem_core::planner::{AnyPlanner, DEFAULT_MAX_ITERATIONS, GuidedOptions, PlannerConfig, Predictor, RrtOptions, Search};
 use tandem_core::record::{CasesFile, MapRef, PlanRecord, PlansFile};
 use tandem_core::stats::{quantile, sorted_finite};
 use tandem_core::system::SystemParams;
@@ -47,6 +47,9 @@ pub struct PlanArgs {
     /// Time budget per deviation (ms); the lattice ignores it.
     #[arg(long, default_value_t = 100.0)]
     budget_ms: f64,
+    /// Plain RRT's (and the guided RRT's) largest advance in s per extension (m).
+    #[arg(long, default_value_t = RrtOptions::default().step)]
+    rrt_step: f64,
     /// Iteration budget per deviation.
     #[arg(long, default_value_t = DEFAULT_MAX_ITERATIONS)]
     max_iterations: u64,
@@ -96,7 +99,13 @@ impl Job {
 
 pub fn run(args: PlanArgs) -> Result<ExitCode> {
     let job = Job {
-        config: PlannerConfig::default_for(args.planner),
+        config: match PlannerConfig::default_for(args.planner) {
+            PlannerConfig::Rrt(o) => PlannerConfig::Rrt(RrtOptions { step: args.rrt_step, ..o }),
+            PlannerConfig::Guided(o) => {
+                PlannerConfig::Guided(GuidedOptions { rrt: RrtOptions { step: args.rrt_step, ..o.rrt }, ..o })
+            }
+            other => other,
+        },
         budget: Duration::try_from_secs_f64(args.budget_ms / 1e3)
             .context("--budget-ms must be a non-negative number")?,
         max_iterations: args.max_iterations,
