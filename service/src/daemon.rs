@@ -290,8 +290,9 @@ pub fn plan_event(
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlinePassed));
     }
     let planner = event.planner().unwrap_or(options.default_planner);
-    if planner == Planner::Lattice {
-        // The lattice is a yardstick with no time bound: never on the real-time path.
+    if planner == Planner::Lattice || planner == Planner::Sweep {
+        // The lattice is a yardstick with no time bound: never on the real-time path. The
+        // daemon does not hold a prepared map for the sweep (yet).
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::Unsupported));
     }
     let respond_by =
@@ -313,7 +314,7 @@ pub fn plan_event(
     let deviation = event.deviation();
     let result = match planner {
         Planner::Guided => planners.guided.solve(deviation, &search),
-        Planner::Rrt | Planner::Lattice => planners.rrt.solve(deviation, &search),
+        Planner::Rrt | Planner::Lattice | Planner::Sweep => planners.rrt.solve(deviation, &search),
     };
     debug!(time_ms = result.stats.time_ms, inference_ms = ?result.stats.inference_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
     to_backup_plan(deviation, &planners.system, &result)

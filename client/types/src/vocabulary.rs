@@ -123,6 +123,9 @@ vocabulary_enum! {
         Guided = 2, "guided",
         /// Dynamic programming over a fine (s, θ) lattice: the yardstick, with no time bound.
         Lattice = 3, "lattice",
+        /// Forward reachability over a prepared map (`tandem_core::planner::sweep`): a valid
+        /// plan or a proof that none exists, in microseconds.
+        Sweep = 4, "sweep",
     }
 }
 

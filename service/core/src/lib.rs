@@ -22,6 +22,7 @@ pub mod collision;
 pub mod map;
 pub mod plan;
 pub mod planner;
+pub mod prepared;
 pub mod record;
 pub mod stats;
 pub mod system;

@@ -57,4 +57,19 @@ pub struct PlanStats {
     pub tree_size: u64,
     /// Configuration checks.
     pub collision_checks: u64,
+    /// A certified lower bound (m) on the plan's clearance from every blocking square, over
+    /// the whole footprint and the whole motion (sweep planner).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub min_clearance: Option<f64>,
+    /// True when the plan is not certified to keep the safety margin: none that does was
+    /// found, so this is the safest exactly valid plan found (SPEC §6).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub below_margin: Option<bool>,
+    /// Σ|Δθ| over the plan (rad).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub total_rotation: Option<f64>,
+    /// Exact motion checks the sweep planner spent resolving the band (configurations its
+    /// masks call neither certainly free nor certainly blocked); absent when it needed none.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub band_checks: Option<u64>,
 }

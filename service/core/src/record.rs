@@ -36,6 +36,9 @@ pub struct PlanRecord {
     /// Why there is no plan (any status but ok/fallback).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub reason: Option<String>,
+    /// With `infeasible`: how far the system can get (SPEC §10, [`PlanResult::reach_s`]).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub reach_s: Option<f64>,
     /// Index of the case in its cases file.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub case: Option<usize>,
@@ -58,6 +61,7 @@ impl PlanRecord {
         let mut record = Self::new(map, system, deviation.theta0(), human_path, result.status(), Some(result.planner));
         record.stats = result.stats.clone();
         record.reason = result.reason();
+        record.reach_s = result.reach_s();
         if let Some(plan) = result.plan() {
             record.waypoints = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
             record.robot_path = plan.robot_path(deviation, system).iter().map(|p| [p.x, p.y]).collect();
@@ -101,6 +105,7 @@ impl PlanRecord {
             theta_at_vertices: Vec::new(),
             stats: PlanStats::default(),
             reason: None,
+            reach_s: None,
             case: None,
             seed: None,
             latency_ms: None,

@@ -14,6 +14,7 @@ use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
 use tandem_core::planner::{AnyPlanner, DEFAULT_MAX_ITERATIONS, PlannerConfig, Predictor, Search};
+use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CasesFile, MapRef, PlanRecord, PlansFile};
 use tandem_core::stats::{quantile, sorted_finite};
 use tandem_core::system::SystemParams;
@@ -36,7 +37,7 @@ pub struct PlanArgs {
     /// Output file; stdout when absent.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// rrt, guided or lattice.
+    /// rrt, guided, lattice or sweep.
     #[arg(long, default_value_t = Planner::Rrt)]
     planner: Planner,
     /// GuidanceNet model directory for `--planner guided` (default: the shipped model).
@@ -147,10 +148,17 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
         _ => bail!("give both --start X,Y,THETA and --path X,Y ..., or neither"),
     };
     let predictor = predictor(model, &map);
-    let mut planner = AnyPlanner::new(&checker, &job.config, predictor.as_ref().map(|p| p as &dyn Predictor));
+    let prepared = prepare(&checker, &job);
+    let mut planner =
+        AnyPlanner::with_prepared(&checker, &job.config, predictor.as_ref().map(|p| p as &dyn Predictor), prepared.as_ref())?;
     let record = plan_record(&mut planner, &job, &map_ref, &system, theta0, human_path, job.seed);
     write_json(&record, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The sweep planner's prepared map (lazy, per tile), `None` for the other planners.
+fn prepare(checker: &tandem_core::collision::CollisionChecker, job: &Job) -> Option<PreparedMap> {
+    matches!(job.config, PlannerConfig::Sweep(_)).then(|| PreparedMap::new(checker, PrepareOptions::default()))
 }
 
 /// Validates one deviation (once) and plans it, or records why it is a bad request.
@@ -180,6 +188,9 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceM
     let checker = build_checker(&map, &system, args.footprint.margin)?;
     let predictor = predictor(model, &map);
     let predictor = predictor.as_ref().map(|p| p as &dyn Predictor);
+    // One preparation for every worker; built per tile as the cases reach it.
+    let prepared = prepare(&checker, &job);
+    AnyPlanner::with_prepared(&checker, &job.config, predictor, prepared.as_ref())?;
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build()?;
     let specs = file.specs();
@@ -189,7 +200,10 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceM
             .into_par_iter()
             .enumerate()
             .map_init(
-                || AnyPlanner::new(&checker, &job.config, predictor),
+                || {
+                    AnyPlanner::with_prepared(&checker, &job.config, predictor, prepared.as_ref())
+                        .unwrap_or_else(|_| AnyPlanner::new(&checker, &job.config, predictor))
+                },
                 |planner, (i, spec)| {
                     let seed = job.seed.wrapping_add(i as u64);
                     let mut record = match spec {

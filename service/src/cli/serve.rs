@@ -62,7 +62,7 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         default_planner: args.default_planner,
         ..Default::default()
     };
-    if options.default_planner == Planner::Lattice {
+    if options.default_planner == Planner::Lattice || options.default_planner == Planner::Sweep {
         anyhow::bail!("--default-planner lattice: the lattice has no time bound and never serves requests");
     }
     let model = if args.no_model { None } else { super::plan::guidance_model(Planner::Guided, args.model.as_deref())? };

@@ -70,6 +70,10 @@ pub struct CollisionChecker {
     table_circles: Vec<(f64, f64)>,
     table_half: Vector2<f64>,
     table_cuboid: Cuboid,
+    /// FNV-1a hash of the padded grid, its placement and the footprint: what a
+    /// [`crate::prepared::PreparedMap`] is keyed by, so a preparation of another map or footprint
+    /// is refused instead of silently used.
+    fingerprint: u64,
 }
 
 /// Boundary cells grouped by tile (compressed rows: `cells[start[t]..start[t+1]]`).
@@ -114,6 +118,7 @@ impl CollisionChecker {
         let table_circles =
             (0..k).map(|i| (mid - 0.5 * system.table_length + (i as f64 + 0.5) * seg, radius)).collect();
         let table_half = Vector2::new(0.5 * system.table_length + margin, 0.5 * system.table_width + margin);
+        let fingerprint = fingerprint(&blocked, width, height, res, origin, system);
         Ok(Self {
             system: *system,
             margin,
@@ -127,8 +132,102 @@ impl CollisionChecker {
             table_circles,
             table_half,
             table_cuboid: Cuboid::new(table_half),
+            fingerprint,
         })
     }
+
+    /// The same map and footprint with another safety margin: the sweep planner's band
+    /// resolution checks motions with a 1 mm margin without preprocessing the map again.
+    ///
+    /// # Errors
+    /// [`CheckerError::BadMargin`] unless `margin` is finite and > 0.
+    pub fn with_safety_margin(&self, margin: f64) -> Result<Self, CheckerError> {
+        if !(margin.is_finite() && margin > 0.0) {
+            return Err(CheckerError::BadMargin(margin));
+        }
+        let mut c = self.clone();
+        c.margin = margin;
+        c.table_half =
+            Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
+        c.table_cuboid = Cuboid::new(c.table_half);
+        Ok(c)
+    }
+
+    /// Hash of the blocking grid, its placement and the footprint (not the margin): equal for
+    /// two checkers of the same map and footprint, different (but for hash collisions) otherwise.
+    pub fn map_fingerprint(&self) -> u64 {
+        self.fingerprint
+    }
+
+    /// The padded grid (the map plus one blocking ring) as `(width, height, blocked)`.
+    pub(crate) fn padded_grid(&self) -> (usize, usize, &[bool]) {
+        (self.width, self.height, &self.blocked)
+    }
+
+    /// World position of the padded grid's lower-left corner, and the cell size.
+    pub(crate) fn grid_placement(&self) -> (Point2<f64>, f64) {
+        (self.origin, self.res)
+    }
+
+    /// Whether `q` is free exactly as SPEC §4 defines it (no margin): no blocking square shares
+    /// an interior point with the human disc, the robot disc or the table rectangle.
+    pub fn exact_free(&self, q: &Configuration) -> bool {
+        self.exact_disc_clearance(q.human, self.system.human_radius) >= 0.0 && self.exact_parts_free(q)
+    }
+
+    /// [`Self::exact_free`] for the robot disc and the table only (the θ-dependent parts).
+    pub fn exact_parts_free(&self, q: &Configuration) -> bool {
+        let s = &self.system;
+        if self.exact_disc_clearance(q.robot(s), s.robot_radius) < 0.0 {
+            return false;
+        }
+        let center = q.table_center(s);
+        if self.center_blocked(center) {
+            return false;
+        }
+        let (hl, hw) = (0.5 * s.table_length, 0.5 * s.table_width);
+        if self.point_clearance(center) >= hl.hypot(hw) {
+            return true;
+        }
+        let (u, h) = (q.heading(), 0.5 * self.res);
+        let reach = hl.hypot(hw) + h * std::f64::consts::SQRT_2;
+        self.tiles.for_each_near(self, center, reach, |c| !rect_meets_square(center, u, hl, hw, c, h))
+    }
+
+    /// The exact distance between the closed disc of radius `r` at `p` and the nearest
+    /// blocking square, minus nothing: ≥ 0 free (touching is free under SPEC §4's interior
+    /// rule), < 0 blocked. Capped at a few cells beyond `r`.
+    pub fn exact_disc_clearance(&self, p: Point2<f64>, r: f64) -> f64 {
+        self.exact_segment_disc_clearance(p, p, r)
+    }
+
+    /// The exact clearance of a disc of radius `r` swept along the segment `a → b`: the
+    /// distance from the segment to the nearest blocking square minus `r` (< 0: the open
+    /// disc overlaps a blocking square somewhere on the way). Values above `r + 4·res` are
+    /// capped there: the search looks no farther.
+    pub fn exact_segment_disc_clearance(&self, a: Point2<f64>, b: Point2<f64>, r: f64) -> f64 {
+        if self.center_blocked(a) || self.center_blocked(b) {
+            return -r;
+        }
+        let cap = r + 4.0 * self.res;
+        // The distance field bounds every point of the segment's cells from below.
+        let lower = self.point_clearance(a).min(self.point_clearance(b)) - 0.5 * (b - a).norm();
+        if lower >= cap {
+            return lower - r;
+        }
+        let mid = Point2::from(0.5 * (a.coords + b.coords));
+        let h = 0.5 * self.res;
+        let reach = 0.5 * (b - a).norm() + cap + h * std::f64::consts::SQRT_2;
+        let mut best = cap;
+        // Boundary cells suffice: the segment lies in free cells at its ends, so the nearest
+        // blocking square has a free 8-neighbour (the same argument as the narrow phase).
+        self.tiles.for_each_near(self, mid, reach, |c| {
+            best = best.min(segment_square_distance(a, b, c, h));
+            true
+        });
+        best - r
+    }
+
 
     pub fn system(&self) -> &SystemParams {
         &self.system
@@ -308,6 +407,90 @@ impl TileIndex {
         }
         true
     }
+}
+
+/// FNV-1a over the padded grid, its placement and the footprint.
+fn fingerprint(blocked: &[bool], width: usize, height: usize, res: f64, origin: Point2<f64>, s: &SystemParams) -> u64 {
+    let mut h = Fnv::new();
+    for v in [width as u64, height as u64, res.to_bits(), origin.x.to_bits(), origin.y.to_bits()] {
+        h.word(v);
+    }
+    for v in [s.pivot_distance, s.table_length, s.table_width, s.human_radius, s.robot_radius, s.max_turn_rate] {
+        h.word(v.to_bits());
+    }
+    for chunk in blocked.chunks(64) {
+        h.word(chunk.iter().enumerate().fold(0u64, |acc, (i, &b)| acc | (u64::from(b) << i)));
+    }
+    h.0
+}
+
+/// The 64-bit FNV-1a hash, fed word by word.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Fnv(pub(crate) u64);
+
+impl Fnv {
+    pub(crate) fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+    pub(crate) fn word(&mut self, v: u64) {
+        for byte in v.to_le_bytes() {
+            self.0 ^= u64::from(byte);
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+}
+
+/// Whether the open rectangle (centre `c`, unit axis `u`, half sides `hl` along `u`, `hw`
+/// across) shares an interior point with the closed axis-aligned square of half side `h`
+/// centred at `sq`: positive overlap on all four separating axes.
+fn rect_meets_square(c: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, sq: &[f64; 2], h: f64) -> bool {
+    let v = Vector2::new(-u.y, u.x);
+    let d = Vector2::new(sq[0] - c.x, sq[1] - c.y);
+    // Axes of the square (x, y): the rectangle's half extent is hl·|u_i| + hw·|v_i|.
+    let ex = hl * u.x.abs() + hw * v.x.abs();
+    let ey = hl * u.y.abs() + hw * v.y.abs();
+    if d.x.abs() >= ex + h || d.y.abs() >= ey + h {
+        return false;
+    }
+    // Axes of the rectangle (u, v): the square's half extent is h·(|a_x| + |a_y|).
+    let su = h * (u.x.abs() + u.y.abs());
+    let sv = h * (v.x.abs() + v.y.abs());
+    d.dot(&u).abs() < hl + su && d.dot(&v).abs() < hw + sv
+}
+
+/// Distance between the segment `a → b` and the closed square of half side `h` at `sq`.
+fn segment_square_distance(a: Point2<f64>, b: Point2<f64>, sq: &[f64; 2], h: f64) -> f64 {
+    let (x0, x1, y0, y1) = (sq[0] - h, sq[0] + h, sq[1] - h, sq[1] + h);
+    // Slab test: does the segment meet the square?
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    let d = b - a;
+    let mut meets = true;
+    for (p, dp, lo, hi) in [(a.x, d.x, x0, x1), (a.y, d.y, y0, y1)] {
+        if dp.abs() < 1e-300 {
+            if p < lo || p > hi {
+                meets = false;
+            }
+        } else {
+            let (ta, tb) = ((lo - p) / dp, (hi - p) / dp);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    if meets && t0 <= t1 {
+        return 0.0;
+    }
+    // Disjoint convex sets: the distance is attained at a vertex of one of them.
+    let point_square = |p: Point2<f64>| (p.x.clamp(x0, x1) - p.x).hypot(p.y.clamp(y0, y1) - p.y);
+    let point_segment = |p: Point2<f64>| {
+        let l2 = d.norm_squared();
+        let t = if l2 > 0.0 { ((p - a).dot(&d) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        (a + t * d - p).norm()
+    };
+    let mut best = point_square(a).min(point_square(b));
+    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        best = best.min(point_segment(Point2::new(x, y)));
+    }
+    best
 }
 
 #[cfg(test)]

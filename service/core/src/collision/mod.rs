@@ -8,5 +8,6 @@ mod distance;
 mod motion;
 
 pub use checker::{CheckerError, CheckerOptions, CollisionChecker};
+pub(crate) use checker::Fnv;
 pub use distance::squared_distance_transform;
 pub use motion::{MotionChecker, State};

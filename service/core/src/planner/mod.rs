@@ -9,14 +9,17 @@
 pub mod guided;
 pub mod lattice;
 pub mod rrt;
+pub mod sweep;
 
 pub use guided::{FallbackReason, Guided, GuidedOptions, Predictor};
 pub use lattice::{Lattice, LatticeOptions};
 pub use rrt::{Rrt, RrtOptions};
+pub use sweep::{Sweep, SweepError, SweepOptions};
 
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::plan::{Plan, PlanStats};
+use crate::prepared::{PrepareOptions, PreparedMap};
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
 use tandem_types::{PlanStatus, Planner};
@@ -70,6 +73,13 @@ pub enum PlanOutcome {
         /// Arc length of the first blocked sample (m).
         s: f64,
     },
+    /// Proven (sweep planner): no valid plan under SPEC §4's exact rule reaches s = S — the
+    /// outer approximation of the reachable orientations became empty.
+    NoPassage {
+        /// The largest s up to which a valid motion from q0 is proven to exist (the inner
+        /// approximation's reach: a lower bound on how far the system can get).
+        reach_s: f64,
+    },
     /// The planner ran out of time or iterations (or, for the lattice, found none).
     NoPlan {
         /// Which limit it hit.
@@ -88,6 +98,9 @@ pub enum NoPlanReason {
     Exhausted,
     /// The lattice would exceed its node limit.
     TooLarge,
+    /// The sweep planner's exact band resolution found no plan at its resolution, and its
+    /// outer approximation does not prove that none exists.
+    Undecided,
 }
 
 impl NoPlanReason {
@@ -98,6 +111,7 @@ impl NoPlanReason {
             NoPlanReason::IterationBudget => "iteration budget exhausted",
             NoPlanReason::Exhausted => "no backup path exists at the lattice's resolution",
             NoPlanReason::TooLarge => "the lattice would exceed its node limit",
+            NoPlanReason::Undecided => "no plan found at the sweep's resolution, and none proven impossible",
         }
     }
 }
@@ -130,7 +144,10 @@ impl PlanResult {
         match (&self.outcome, &self.fallback) {
             (PlanOutcome::Found(_), None) => PlanStatus::Ok,
             (PlanOutcome::Found(_), Some(_)) => PlanStatus::Fallback,
-            (PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. }, _) => PlanStatus::Infeasible,
+            (
+                PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. } | PlanOutcome::NoPassage { .. },
+                _,
+            ) => PlanStatus::Infeasible,
             (PlanOutcome::NoPlan { .. }, _) => PlanStatus::NoPlan,
         }
     }
@@ -141,7 +158,33 @@ impl PlanResult {
             PlanOutcome::Found(_) => self.fallback.as_ref().map(|why| format!("found by plain RRT: {why}")),
             PlanOutcome::StartInCollision => Some("the start configuration is not free".into()),
             PlanOutcome::HumanPathBlocked { s } => Some(format!("the human's own path is blocked at s = {s:.2} m")),
+            PlanOutcome::NoPassage { reach_s } => Some(format!(
+                "no passage: no valid motion reaches the end of the path (proven; a valid one reaches s = {reach_s:.2} m)"
+            )),
             PlanOutcome::NoPlan { reason } => Some(reason.describe().into()),
+        }
+    }
+
+    /// SPEC §10 `reach_s` for infeasible results: how far the system can get — 0 when the
+    /// start is blocked, the human's blocked sample when the path is (an upper bound), the
+    /// proven reach for no passage; `None` otherwise.
+    pub fn reach_s(&self) -> Option<f64> {
+        match self.outcome {
+            PlanOutcome::StartInCollision => Some(0.0),
+            PlanOutcome::HumanPathBlocked { s } => Some(s),
+            PlanOutcome::NoPassage { reach_s } => Some(reach_s),
+            PlanOutcome::Found(_) | PlanOutcome::NoPlan { .. } => None,
+        }
+    }
+
+    /// The SPEC §10 `reason` code of an infeasible result (`start_blocked`, `path_blocked`,
+    /// `no_passage`).
+    pub fn infeasible_reason(&self) -> Option<&'static str> {
+        match self.outcome {
+            PlanOutcome::StartInCollision => Some("start_blocked"),
+            PlanOutcome::HumanPathBlocked { .. } => Some("path_blocked"),
+            PlanOutcome::NoPassage { .. } => Some("no_passage"),
+            PlanOutcome::Found(_) | PlanOutcome::NoPlan { .. } => None,
         }
     }
 }
@@ -156,6 +199,8 @@ pub enum PlannerConfig {
     Guided(GuidedOptions),
     /// The lattice yardstick.
     Lattice(LatticeOptions),
+    /// The sweep over a prepared map.
+    Sweep(SweepOptions),
 }
 
 impl PlannerConfig {
@@ -165,6 +210,7 @@ impl PlannerConfig {
             Planner::Rrt => Self::Rrt(RrtOptions::default()),
             Planner::Guided => Self::Guided(GuidedOptions::default()),
             Planner::Lattice => Self::Lattice(LatticeOptions::default()),
+            Planner::Sweep => Self::Sweep(SweepOptions::default()),
         }
     }
 
@@ -174,6 +220,7 @@ impl PlannerConfig {
             Self::Rrt(_) => Planner::Rrt,
             Self::Guided(_) => Planner::Guided,
             Self::Lattice(_) => Planner::Lattice,
+            Self::Sweep(_) => Planner::Sweep,
         }
     }
 }
@@ -187,16 +234,42 @@ pub enum AnyPlanner<'a> {
     Guided(Guided<'a>),
     /// The lattice.
     Lattice(Lattice<'a>),
+    /// The sweep (boxed: it holds its level buffers).
+    Sweep(Box<Sweep<'a>>),
 }
 
 impl<'a> AnyPlanner<'a> {
     /// Builds the planner `config` names on `checker`. `predictor` serves the guided planner,
     /// which without one answers with plain RRT and says so ([`FallbackReason::NoModel`]).
+    /// A sweep config prepares `checker`'s map itself (lazily, per tile); to share one
+    /// preparation between planners, use [`AnyPlanner::with_prepared`].
     pub fn new(checker: &'a CollisionChecker, config: &PlannerConfig, predictor: Option<&'a dyn Predictor>) -> Self {
         match *config {
             PlannerConfig::Rrt(options) => Self::Rrt(Rrt::new(checker, options)),
             PlannerConfig::Guided(options) => Self::Guided(Guided::new(checker, predictor, options)),
             PlannerConfig::Lattice(options) => Self::Lattice(Lattice::new(checker, options)),
+            PlannerConfig::Sweep(options) => {
+                let prepared = std::sync::Arc::new(PreparedMap::new(checker, PrepareOptions::default()));
+                Self::Sweep(Box::new(Sweep::shared(checker, prepared, options)))
+            }
+        }
+    }
+
+    /// [`AnyPlanner::new`], with the sweep planning on `prepared` when given.
+    ///
+    /// # Errors
+    /// [`SweepError`] when `prepared` is not a preparation of `checker`'s map and footprint.
+    pub fn with_prepared(
+        checker: &'a CollisionChecker,
+        config: &PlannerConfig,
+        predictor: Option<&'a dyn Predictor>,
+        prepared: Option<&'a PreparedMap>,
+    ) -> Result<Self, SweepError> {
+        match (config, prepared) {
+            (PlannerConfig::Sweep(options), Some(prepared)) => {
+                Ok(Self::Sweep(Box::new(Sweep::new(checker, prepared, *options)?)))
+            }
+            _ => Ok(Self::new(checker, config, predictor)),
         }
     }
 
@@ -206,6 +279,7 @@ impl<'a> AnyPlanner<'a> {
             Self::Rrt(p) => p.solve(deviation, search),
             Self::Guided(p) => p.solve(deviation, search),
             Self::Lattice(p) => p.solve(deviation),
+            Self::Sweep(p) => p.solve(deviation, search),
         }
     }
 }
@@ -235,6 +309,7 @@ impl Timing {
             iterations,
             tree_size,
             collision_checks,
+            ..PlanStats::default()
         }
     }
 }

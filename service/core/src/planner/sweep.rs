@@ -1,0 +1,800 @@
+//! The sweep planner: forward reachability in (s, θ) over a [`PreparedMap`] (TOPP-RA-style),
+//! deterministic, no seed. It answers a deviation with a plan that is valid by construction,
+//! or with a proof that no valid plan exists, usually in microseconds; where its masks cannot
+//! decide (the *band*), it resolves with exact checks within the search budget.
+//!
+//! The problem is monotone in s: at each s the free orientations form a set F(s), and the
+//! orientations reachable from (0, θ0) obey R(s + Δs) = grow(R(s), k·Δs) ∩ F(s + Δs), with
+//! k = max_turn_rate. Two discretisations of it run on the 256 orientation bins:
+//!
+//! **Outer (the proof).** Levels s_i = i·S/n with n = ⌈S·k/w·(1 + 10⁻⁶)⌉, so k·Δs < w. If a
+//! valid continuous plan θ(s) exists, θ(s_i) lies in some bin, and since (p(s_i), θ(s_i)) is
+//! free, that bin's `maybe_free` bit at p(s_i)'s cell is set (a bit is cleared only when every
+//! configuration of the cell and bin is blocked). θ(s_{i+1}) is within k·Δs < w of θ(s_i),
+//! so its bin is at most one away: R_0 = {bin(θ0)}, R_{i+1} = grow₁(R_i) ∩ maybe_free(cell(p(s_{i+1}))),
+//! and θ(s_i) ∈ R_i for every i. An empty R_i therefore **proves** that no plan valid under
+//! SPEC §4's exact rule (margin 0) exists: [`PlanOutcome::NoPassage`]. The proof is only as
+//! sharp as the masks: a bin is cleared where a disc of the footprint reaches about 8 cm
+//! into an obstacle at 5 cm cells (see [`crate::prepared`]); passages narrower than that
+//! are left to the band.
+//!
+//! **Inner (the plan).** Levels s_i = i·S/n with n = ⌊S·k·(1 − 10⁻⁹)/w⌋ and m = ⌊k·Δs·(1 − 10⁻⁹)/w⌋
+//! (≥ 1) bins per level, so every step obeys the turn-rate bound with a hair of slack. A state
+//! is a bin centre at a level (the start is θ0 itself). Between two levels the human moves
+//! through the cells of the segment's bounding box (the pieces of the path between them; a
+//! cell where the human disc is blocked everywhere cannot contain a point of a path that
+//! passed the exact human check, so it is skipped); a step from bin a to bin b sweeps every
+//! bin between. The step is certified when all those bins are set in the AND of those cells'
+//! inner masks — then every configuration of the continuous motion is certainly free. So
+//! R_{i+1} = dilate_m(R_i ∩ M_i within M_i), and any state reached at s = S gives a plan
+//! valid by construction. It runs with the wide plane, then the margin plane, then the
+//! exact (distance ≥ 0) plane, and keeps the first that reaches S: the safest certified plan.
+//! Extraction intersects the forward sets with the backward-controllable ones and then walks
+//! forward greedily, staying on the previous bin whenever that still reaches S (little
+//! rotation), and merges equal steps into one waypoint segment.
+//!
+//! **Start and human path.** Both are exact under SPEC §4 (interior overlap, no margin): the
+//! human's disc swept along each piece of the path against every nearby blocking square, the
+//! start's robot disc and table exactly unless the masks certify them. A start that is free
+//! but closer than the margin is planned, never refused; the plan then says `below_margin`.
+//!
+//! **Band.** Where the outer set reaches S but no inner plane does, the configurations that
+//! decide are neither certainly free nor certainly blocked. The same inner levels are then
+//! searched again with a 1 mm-margin [`CollisionChecker`] and [`MotionChecker`] for every step
+//! the masks do not certify (restricted to the outer masks' bins), within
+//! [`SweepOptions::max_band_checks`] and the [`Search`]'s deadline and iterations. It either
+//! finds a valid plan or answers `no_plan` — never `infeasible`, which needs the proof.
+
+use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
+use crate::collision::{CollisionChecker, MotionChecker, State};
+use crate::deviation::Deviation;
+use crate::plan::Plan;
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, PreparedMap, bin_center, bin_of};
+use crate::system::Configuration;
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+use tandem_types::Planner;
+
+/// Settings of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SweepOptions {
+    /// Resolve the band with exact checks (otherwise a band case answers `no_plan` at once).
+    pub resolve_band: bool,
+    /// Most exact motion checks one band resolution may spend (besides the search's limits).
+    pub max_band_checks: u64,
+}
+
+impl Default for SweepOptions {
+    fn default() -> Self {
+        Self { resolve_band: true, max_band_checks: 20_000 }
+    }
+}
+
+/// A sweep that cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SweepError {
+    /// The preparation is of another map, footprint, margin or bin count.
+    #[error(
+        "the prepared map (key {prepared:#018x}) does not match the checker's map and footprint (key {expected:#018x}): prepare it again"
+    )]
+    KeyMismatch {
+        /// The preparation's key.
+        prepared: u64,
+        /// The key a preparation of this checker would have.
+        expected: u64,
+    },
+}
+
+/// What a sweep has answered so far (for tests and statistics).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct SweepCounters {
+    /// Solves.
+    pub solves: u64,
+    /// Plans certified by the masks alone.
+    pub certified: u64,
+    /// Proven infeasible by the outer propagation (no passage).
+    pub no_passage: u64,
+    /// Solves where the masks decided nothing and the band was needed.
+    pub band_needed: u64,
+    /// Band resolutions that found a plan.
+    pub band_found: u64,
+    /// Band resolutions that searched their whole lattice in vain (undecided).
+    pub band_undecided: u64,
+    /// Band resolutions stopped by a budget.
+    pub band_budget: u64,
+}
+
+#[derive(Debug)]
+enum Prepared<'a> {
+    Borrowed(&'a PreparedMap),
+    Shared(Arc<PreparedMap>),
+}
+
+/// The sweep planner on one checker's map and footprint; buffers are reused across solves.
+#[derive(Debug)]
+pub struct Sweep<'a> {
+    checker: &'a CollisionChecker,
+    prepared: Prepared<'a>,
+    options: SweepOptions,
+    counters: SweepCounters,
+    /// Inner levels' human positions.
+    points: Vec<Point2<f64>>,
+    /// Per inner segment: the AND of its cells' (free, margin, wide) masks.
+    seg: Vec<[BinMask; 3]>,
+    /// Forward sets R_i per inner level, then the controllable part of them.
+    reach: Vec<BinMask>,
+    /// Chosen bin per level.
+    bins: Vec<usize>,
+    /// Band: parent bin of a state reached by an exact step, its clearance, and which.
+    parent: Vec<[u8; BINS]>,
+    clearance: Vec<[f32; BINS]>,
+    exact: Vec<BinMask>,
+}
+
+/// The inner levels of one deviation.
+#[derive(Debug, Clone, Copy)]
+struct Levels {
+    n: usize,
+    ds: f64,
+    length: f64,
+    /// Bins per level step.
+    m: usize,
+    /// Largest rotation per level step (k·Δs·(1 − 10⁻⁹)).
+    turn: f64,
+    /// The start's bin and θ0's offset from its centre.
+    b0: usize,
+    f: f64,
+}
+
+impl Levels {
+    fn s(&self, i: usize) -> f64 {
+        if i >= self.n { self.length } else { i as f64 * self.ds }
+    }
+}
+
+/// Most inner levels a deviation may have (a path of ~6 km at the default turn rate).
+const MAX_LEVELS: usize = 200_000;
+
+impl<'a> Sweep<'a> {
+    /// A sweep on `checker` with the masks of `prepared`.
+    ///
+    /// # Errors
+    /// [`SweepError::KeyMismatch`] when `prepared` was not built for this checker's map,
+    /// footprint and margin.
+    pub fn new(
+        checker: &'a CollisionChecker,
+        prepared: &'a PreparedMap,
+        options: SweepOptions,
+    ) -> Result<Self, SweepError> {
+        let expected = PreparedMap::key_for(checker, prepared.options());
+        if prepared.key() != expected {
+            return Err(SweepError::KeyMismatch { prepared: prepared.key(), expected });
+        }
+        Ok(Self::build(checker, Prepared::Borrowed(prepared), options))
+    }
+
+    /// A sweep that owns its share of a preparation made from this very checker.
+    pub(crate) fn shared(checker: &'a CollisionChecker, prepared: Arc<PreparedMap>, options: SweepOptions) -> Self {
+        Self::build(checker, Prepared::Shared(prepared), options)
+    }
+
+    fn build(checker: &'a CollisionChecker, prepared: Prepared<'a>, options: SweepOptions) -> Self {
+        Self {
+            checker,
+            prepared,
+            options,
+            counters: SweepCounters::default(),
+            points: Vec::new(),
+            seg: Vec::new(),
+            reach: Vec::new(),
+            bins: Vec::new(),
+            parent: Vec::new(),
+            clearance: Vec::new(),
+            exact: Vec::new(),
+        }
+    }
+
+    /// The preparation it plans on.
+    pub fn prepared(&self) -> &PreparedMap {
+        match &self.prepared {
+            Prepared::Borrowed(p) => p,
+            Prepared::Shared(p) => p,
+        }
+    }
+
+    /// What it has answered so far.
+    pub fn counters(&self) -> SweepCounters {
+        self.counters
+    }
+
+    /// The checker it was built on.
+    pub fn checker(&self) -> &'a CollisionChecker {
+        self.checker
+    }
+
+    /// Plans one deviation: a certified plan, a proof of infeasibility, or (band) exact
+    /// checks within `search`'s deadline and iterations.
+    pub fn solve(&mut self, deviation: &Deviation, search: &Search) -> PlanResult {
+        let timing = Timing { started: Instant::now(), inference_ms: None, planner: Planner::Sweep };
+        self.counters.solves += 1;
+        let mut work = Work::default();
+        let outcome = self.run(deviation, search, &mut work);
+        let mut stats = timing.stats(work.iterations, work.levels, work.checks);
+        if let PlanOutcome::Found(plan) = &outcome {
+            stats.total_rotation = Some(plan.waypoints.windows(2).map(|w| (w[1].theta - w[0].theta).abs()).sum());
+            stats.min_clearance = Some(work.min_clearance);
+            stats.below_margin = Some(work.min_clearance < self.prepared().safety_margin());
+        }
+        if work.band_used {
+            stats.band_checks = Some(work.band_checks);
+        }
+        PlanResult { outcome, stats, planner: Planner::Sweep, fallback: None }
+    }
+
+    fn run(&mut self, deviation: &Deviation, search: &Search, work: &mut Work) -> PlanOutcome {
+        let path = deviation.path();
+        let length = path.length();
+        let system = *self.checker.system();
+        let k = system.max_turn_rate;
+        let Some(lv) = inner_levels(length, k, deviation.theta0()) else {
+            return PlanOutcome::NoPlan { reason: NoPlanReason::TooLarge };
+        };
+        work.levels = lv.n as u64;
+
+        // Start: exact, unless the masks certify it.
+        let band = self.prepared().band_checker();
+        let p0 = path.start();
+        work.checks += 1;
+        let human0 = band.exact_disc_clearance(p0, system.human_radius);
+        if human0 < 0.0 {
+            return PlanOutcome::StartInCollision;
+        }
+        let q0 = Configuration::new(p0, deviation.theta0());
+        let (cx, cy) = self.prepared().cell_of(p0);
+        if !has(self.prepared().masks(cx, cy).0.free, lv.b0) {
+            work.checks += 1;
+            if !self.prepared().band_checker().exact_parts_free(&q0) {
+                return PlanOutcome::StartInCollision;
+            }
+        }
+        // Human path (exact) and the inner masks of every segment.
+        if let Err(s) = self.segments(deviation, &lv, work) {
+            return PlanOutcome::HumanPathBlocked { s };
+        }
+
+        // Inner: wide, margin, exact planes; the first that reaches S.
+        let margin = self.prepared().safety_margin();
+        let wide = self.prepared().options().wide_clearance.max(margin);
+        let mut reach_s = 0.0;
+        for (plane, threshold) in [(2usize, wide), (1, margin), (0, 0.0)] {
+            let reached = self.forward(plane, &lv);
+            work.iterations += reached as u64;
+            if reached == lv.n {
+                self.extract(plane, &lv);
+                let robot = self.certified_clearance(&lv, threshold, margin, wide);
+                work.min_clearance = robot.min(work.human_clearance);
+                self.counters.certified += 1;
+                return PlanOutcome::Found(self.plan(deviation, &lv));
+            }
+            if plane == 0 {
+                reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
+            }
+        }
+
+        // Outer: proof of infeasibility?
+        let (outer_iterations, proven) = self.outer(deviation, k);
+        work.iterations += outer_iterations;
+        if proven {
+            self.counters.no_passage += 1;
+            return PlanOutcome::NoPassage { reach_s };
+        }
+
+        self.counters.band_needed += 1;
+        if !self.options.resolve_band {
+            return PlanOutcome::NoPlan { reason: NoPlanReason::Undecided };
+        }
+        work.band_used = true;
+        match self.band(deviation, &lv, search, work) {
+            Ok(()) => {
+                self.counters.band_found += 1;
+                // The 1 mm checker certifies a positive clearance between samples, no more.
+                work.min_clearance = 0.0f64.min(work.human_clearance);
+                PlanOutcome::Found(self.plan(deviation, &lv))
+            }
+            Err(reason) => {
+                if reason == NoPlanReason::Undecided {
+                    self.counters.band_undecided += 1;
+                } else {
+                    self.counters.band_budget += 1;
+                }
+                PlanOutcome::NoPlan { reason }
+            }
+        }
+    }
+
+    /// Checks the human's disc along every piece of the path exactly, and ANDs each inner
+    /// segment's cell masks. Err: the arc length where the human's disc is blocked.
+    fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
+        let path = deviation.path();
+        let prepared = match &self.prepared {
+            Prepared::Borrowed(p) => *p,
+            Prepared::Shared(p) => &**p,
+        };
+        let band = prepared.band_checker();
+        let r_h = self.checker.system().human_radius;
+        let vertex_s = path.vertex_s();
+        let vertices = path.points();
+        self.points.clear();
+        self.points.extend((0..=lv.n).map(|i| path.point_at(lv.s(i))));
+        self.seg.clear();
+        work.human_clearance = f64::INFINITY;
+        let res = prepared.resolution();
+        let mut v = 1usize; // first vertex not yet passed
+        let mut piece: Vec<Point2<f64>> = Vec::with_capacity(4);
+        for i in 0..lv.n {
+            let (s0, s1) = (lv.s(i), lv.s(i + 1));
+            piece.clear();
+            piece.push(self.points[i]);
+            while v < vertex_s.len() && vertex_s[v] < s1 {
+                if vertex_s[v] > s0 {
+                    piece.push(vertices[v]);
+                }
+                v += 1;
+            }
+            piece.push(self.points[i + 1]);
+            for w in piece.windows(2) {
+                work.checks += 1;
+                let c = band.exact_segment_disc_clearance(w[0], w[1], r_h);
+                if c < 0.0 {
+                    return Err(s0);
+                }
+                work.human_clearance = work.human_clearance.min(c);
+            }
+            let (mut lo, mut hi) = (piece[0], piece[0]);
+            for p in &piece {
+                lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+            }
+            let eps = 1e-9 * res.max(1.0);
+            let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
+            let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
+            let mut acc = [[u64::MAX; 4]; 3];
+            let mut any = false;
+            for iy in y0..=y1 {
+                for ix in x0..=x1 {
+                    let (m, human_blocked) = prepared.masks(ix, iy);
+                    if human_blocked {
+                        continue;
+                    }
+                    any = true;
+                    acc[0] = and(acc[0], m.free);
+                    acc[1] = and(acc[1], m.free_margin);
+                    acc[2] = and(acc[2], m.free_wide);
+                }
+            }
+            self.seg.push(if any { acc } else { [[0; 4]; 3] });
+        }
+        Ok(())
+    }
+
+    /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
+    /// reached (n: the goal).
+    fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
+        self.reach.clear();
+        self.reach.resize(lv.n + 1, [0; 4]);
+        self.reach[0] = single(lv.b0);
+        let first = start_set(lv, self.seg[0][plane]);
+        if is_empty(first) {
+            return 0;
+        }
+        self.reach[1] = first;
+        for i in 1..lv.n {
+            let mask = self.seg[i][plane];
+            let next = dilate_within(self.reach[i], lv.m, mask);
+            if is_empty(next) {
+                return i;
+            }
+            self.reach[i + 1] = next;
+        }
+        lv.n
+    }
+
+    /// From the forward sets of `plane`: the controllable states, then a greedy walk from the
+    /// start that keeps its bin whenever that still reaches S. Fills `bins`.
+    fn extract(&mut self, plane: usize, lv: &Levels) {
+        // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
+        for i in (1..lv.n).rev() {
+            let mask = self.seg[i][plane];
+            let back = dilate_within(self.reach[i + 1], lv.m, mask);
+            self.reach[i] = and(self.reach[i], back);
+        }
+        self.bins.clear();
+        self.bins.push(lv.b0);
+        // Level 1: the start's successors, nearest to θ0 first.
+        let first = and(self.reach[1], start_set(lv, self.seg[0][plane]));
+        let mut best = lv.b0;
+        let mut best_cost = f64::INFINITY;
+        for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
+            let b = wrap_bin(lv.b0 as i64 + j);
+            let cost = (j as f64 * BIN_WIDTH - lv.f).abs();
+            if has(first, b) && cost < best_cost {
+                (best, best_cost) = (b, cost);
+            }
+        }
+        self.bins.push(best);
+        for i in 1..lv.n {
+            let here = self.bins[i];
+            let mask = self.seg[i][plane];
+            let next = and(dilate_within(single(here), lv.m, mask), self.reach[i + 1]);
+            let mut chosen = here;
+            'search: for d in 0..=lv.m as i64 {
+                for sign in [1i64, -1] {
+                    let b = wrap_bin(here as i64 + sign * d);
+                    if has(next, b) {
+                        chosen = b;
+                        break 'search;
+                    }
+                }
+            }
+            self.bins.push(chosen);
+        }
+    }
+
+    /// The certified clearance of the robot and table along the chosen bins: per segment the
+    /// highest plane that holds every swept bin.
+    fn certified_clearance(&self, lv: &Levels, found: f64, margin: f64, wide: f64) -> f64 {
+        let mut c = f64::INFINITY;
+        for i in 0..lv.n {
+            let swept = sweep_range(self.bins[i], self.bins[i + 1]);
+            let covered = |plane: usize| and(swept, self.seg[i][plane]) == swept;
+            let here = if covered(2) {
+                wide
+            } else if covered(1) {
+                margin
+            } else {
+                0.0
+            };
+            c = c.min(here.max(found));
+        }
+        c
+    }
+
+    /// The outer propagation; returns its levels and whether it proved infeasibility.
+    fn outer(&self, deviation: &Deviation, k: f64) -> (u64, bool) {
+        let path = deviation.path();
+        let length = path.length();
+        let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
+        if !(x.is_finite() && x < (MAX_LEVELS * 4) as f64) {
+            return (0, false);
+        }
+        let n = (x.ceil() as usize).max(1);
+        let ds = length / n as f64;
+        let prepared = self.prepared();
+        let (b0, _) = bin_of(deviation.theta0());
+        let (cx, cy) = prepared.cell_of(path.start());
+        let mut r = and(single(b0), prepared.masks(cx, cy).0.maybe_free);
+        if is_empty(r) {
+            // The exact start check passed: the masks must agree. Claim nothing if not.
+            return (0, false);
+        }
+        for i in 1..=n {
+            let s = if i == n { length } else { i as f64 * ds };
+            let (cx, cy) = prepared.cell_of(path.point_at(s));
+            r = and(grow1(r), prepared.masks(cx, cy).0.maybe_free);
+            if is_empty(r) {
+                return (i as u64, true);
+            }
+        }
+        (n as u64, false)
+    }
+
+    /// The band: the inner levels again, with exact 1 mm-margin motion checks for the steps
+    /// the exact plane's masks do not certify. Ok fills `bins`.
+    fn band(
+        &mut self,
+        deviation: &Deviation,
+        lv: &Levels,
+        search: &Search,
+        work: &mut Work,
+    ) -> Result<(), NoPlanReason> {
+        let prepared = match &self.prepared {
+            Prepared::Borrowed(p) => *p,
+            Prepared::Shared(p) => &**p,
+        };
+        let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
+        let n = lv.n;
+        self.reach.clear();
+        self.reach.resize(n + 1, [0; 4]);
+        self.exact.clear();
+        self.exact.resize(n + 1, [0; 4]);
+        self.parent.resize(n + 1, [0; BINS]);
+        self.clearance.resize(n + 1, [f32::NAN; BINS]);
+        let budget = self.options.max_band_checks.min(search.max_iterations);
+        let mut edges = 0u64;
+        let result = (|| {
+            let start = State::new(0.0, deviation.theta0());
+            let Some(c0) = motion.state_clearance(start) else { return Err(NoPlanReason::Undecided) };
+            self.reach[0] = single(lv.b0);
+            for i in 0..n {
+                self.clearance[i + 1] = [f32::NAN; BINS];
+                let mask = self.seg[i][0];
+                let (s0, s1) = (lv.s(i), lv.s(i + 1));
+                let cell = prepared.cell_of(self.points[i + 1]);
+                let maybe = prepared.masks(cell.0, cell.1).0.maybe_free;
+                let (certified, candidates) = if i == 0 {
+                    let c = start_set(lv, mask);
+                    (c, and(start_range(lv), maybe))
+                } else {
+                    (dilate_within(self.reach[i], lv.m, mask), and(grow(self.reach[i], lv.m), maybe))
+                };
+                let mut found = certified;
+                for b in bits(andnot(candidates, certified)) {
+                    if edges >= budget {
+                        return Err(NoPlanReason::IterationBudget);
+                    }
+                    if edges.is_multiple_of(16) && Instant::now() >= search.deadline {
+                        return Err(NoPlanReason::TimeBudget);
+                    }
+                    let to_theta =
+                        |from_bin: usize, from_theta: f64| from_theta + signed(b, from_bin) as f64 * BIN_WIDTH;
+                    if i == 0 {
+                        edges += 1;
+                        let to = State::new(s1, to_theta(lv.b0, deviation.theta0() - lv.f));
+                        if let Some(c) = motion.motion_free(start, c0, to) {
+                            (found, self.exact[1]) = (set(found, b), set(self.exact[1], b));
+                            self.parent[1][b] = lv.b0 as u8;
+                            self.clearance[1][b] = c as f32;
+                        }
+                        continue;
+                    }
+                    // Quick reject: the destination itself.
+                    edges += 1;
+                    if motion.state_clearance(State::new(s1, bin_center(b))).is_none() {
+                        continue;
+                    }
+                    'parents: for d in 0..=lv.m as i64 {
+                        for sign in [1i64, -1] {
+                            if d == 0 && sign < 0 {
+                                continue;
+                            }
+                            let a = wrap_bin(b as i64 - sign * d);
+                            if !has(self.reach[i], a) {
+                                continue;
+                            }
+                            let from = State::new(s0, bin_center(a));
+                            let mut ca = self.clearance[i][a];
+                            if ca.is_nan() {
+                                ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
+                                self.clearance[i][a] = ca;
+                            }
+                            if ca < 0.0 {
+                                continue;
+                            }
+                            edges += 1;
+                            let to = State::new(s1, to_theta(a, bin_center(a)));
+                            if let Some(c) = motion.motion_free(from, f64::from(ca), to) {
+                                (found, self.exact[i + 1]) = (set(found, b), set(self.exact[i + 1], b));
+                                self.parent[i + 1][b] = a as u8;
+                                self.clearance[i + 1][b] = c as f32;
+                                break 'parents;
+                            }
+                        }
+                    }
+                }
+                if is_empty(found) {
+                    return Err(NoPlanReason::Undecided);
+                }
+                self.reach[i + 1] = found;
+            }
+            Ok(())
+        })();
+        work.iterations += edges;
+        work.band_checks = motion.checks;
+        work.checks += motion.checks;
+        result?;
+        // Walk back from the end state nearest (in bins) to the start's.
+        let end = bits(self.reach[n]).min_by_key(|&b| signed(b, lv.b0).unsigned_abs()).unwrap_or(lv.b0);
+        self.bins.clear();
+        self.bins.resize(n + 1, lv.b0);
+        self.bins[n] = end;
+        for i in (1..n).rev() {
+            let b = self.bins[i + 1];
+            self.bins[i] = if has(self.exact[i + 1], b) {
+                usize::from(self.parent[i + 1][b])
+            } else {
+                let mask = self.seg[i][0];
+                let from = and(dilate_within(single(b), lv.m, mask), and(self.reach[i], mask));
+                (0..=lv.m as i64)
+                    .flat_map(|d| [d, -d])
+                    .map(|d| wrap_bin(b as i64 + d))
+                    .find(|&a| has(from, a))
+                    .unwrap_or(b)
+            };
+        }
+        self.bins[0] = lv.b0;
+        Ok(())
+    }
+
+    /// The plan through `bins`: unwrapped θ from θ0, equal steps merged.
+    fn plan(&self, deviation: &Deviation, lv: &Levels) -> Plan {
+        let theta0 = deviation.theta0();
+        let mut waypoints = vec![State::new(0.0, theta0)];
+        if lv.n == 0 {
+            waypoints.push(State::new(lv.length, theta0));
+            return Plan { waypoints };
+        }
+        let mut theta = theta0 - lv.f + signed(self.bins[1], lv.b0) as f64 * BIN_WIDTH;
+        if lv.n == 1 {
+            waypoints.push(State::new(lv.length, theta));
+            return Plan { waypoints };
+        }
+        // Level 1 is a corner unless the first step (from θ0) equals the next one.
+        let step = |i: usize| signed(self.bins[i + 1], self.bins[i]);
+        let first_equal = lv.f == 0.0 && signed(self.bins[1], lv.b0) == step(1);
+        if !first_equal {
+            waypoints.push(State::new(lv.s(1), theta));
+        }
+        for i in 1..lv.n {
+            theta += step(i) as f64 * BIN_WIDTH;
+            let corner = i + 1 == lv.n || step(i) != step(i + 1);
+            if corner {
+                waypoints.push(State::new(lv.s(i + 1), theta));
+            }
+        }
+        Plan { waypoints }
+    }
+}
+
+/// What one solve spent and learned.
+#[derive(Debug, Default)]
+struct Work {
+    iterations: u64,
+    levels: u64,
+    checks: u64,
+    human_clearance: f64,
+    min_clearance: f64,
+    band_used: bool,
+    band_checks: u64,
+}
+
+/// The inner levels of a path of `length` at turn rate `k`; `None` when too many.
+fn inner_levels(length: f64, k: f64, theta0: f64) -> Option<Levels> {
+    let slack = 1.0 - 1e-9;
+    let x = length * k * slack / BIN_WIDTH;
+    if !(x.is_finite() && x <= MAX_LEVELS as f64) {
+        return None;
+    }
+    let mut n = (x.floor() as usize).max(1);
+    // Floating point: make sure one bin per level fits (n = 1 means a path shorter than a bin).
+    while n > 1 && (k * (length / n as f64) * slack / BIN_WIDTH).floor() < 1.0 {
+        n -= 1;
+    }
+    let ds = length / n as f64;
+    let turn = k * ds * slack;
+    let m = (turn / BIN_WIDTH).floor() as usize;
+    let (b0, f) = bin_of(theta0);
+    Some(Levels { n, ds, length, m: m.min(BINS / 4), turn, b0, f })
+}
+
+// --- bin sets --------------------------------------------------------------------------------
+
+fn single(b: usize) -> BinMask {
+    set([0; 4], b)
+}
+fn set(mut m: BinMask, b: usize) -> BinMask {
+    m[(b / 64) & 3] |= 1 << (b % 64);
+    m
+}
+fn has(m: BinMask, b: usize) -> bool {
+    m[(b / 64) & 3] >> (b % 64) & 1 == 1
+}
+fn and(a: BinMask, b: BinMask) -> BinMask {
+    [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
+}
+fn andnot(a: BinMask, b: BinMask) -> BinMask {
+    [a[0] & !b[0], a[1] & !b[1], a[2] & !b[2], a[3] & !b[3]]
+}
+fn is_empty(m: BinMask) -> bool {
+    (m[0] | m[1] | m[2] | m[3]) == 0
+}
+/// Every bin next to a bin of `m` (the circle wraps).
+fn grow1(m: BinMask) -> BinMask {
+    let up = [m[0] << 1 | m[3] >> 63, m[1] << 1 | m[0] >> 63, m[2] << 1 | m[1] >> 63, m[3] << 1 | m[2] >> 63];
+    let down = [m[0] >> 1 | m[1] << 63, m[1] >> 1 | m[2] << 63, m[2] >> 1 | m[3] << 63, m[3] >> 1 | m[0] << 63];
+    [m[0] | up[0] | down[0], m[1] | up[1] | down[1], m[2] | up[2] | down[2], m[3] | up[3] | down[3]]
+}
+fn grow(mut m: BinMask, steps: usize) -> BinMask {
+    for _ in 0..steps {
+        m = grow1(m);
+    }
+    m
+}
+/// Bins reachable from `from ∩ within` by up to `steps` single-bin moves that stay in `within`.
+fn dilate_within(from: BinMask, steps: usize, within: BinMask) -> BinMask {
+    let mut m = and(from, within);
+    for _ in 0..steps {
+        m = and(grow1(m), within);
+    }
+    m
+}
+fn wrap_bin(b: i64) -> usize {
+    b.rem_euclid(BINS as i64) as usize
+}
+/// The signed circular difference b − a in bins, in [−128, 128).
+fn signed(b: usize, a: usize) -> i64 {
+    (b as i64 - a as i64 + BINS as i64 / 2).rem_euclid(BINS as i64) - BINS as i64 / 2
+}
+/// The bins swept from bin a to bin b the short way, both included.
+fn sweep_range(a: usize, b: usize) -> BinMask {
+    let d = signed(b, a);
+    let mut m = single(a);
+    for t in 1..=d.unsigned_abs() {
+        m = set(m, wrap_bin(a as i64 + d.signum() * t as i64));
+    }
+    m
+}
+/// The level-1 bins a step from θ0 may reach within the turn-rate bound.
+fn start_range(lv: &Levels) -> BinMask {
+    let mut m = [0; 4];
+    for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
+        if (j as f64 * BIN_WIDTH - lv.f).abs() <= lv.turn {
+            m = set(m, wrap_bin(lv.b0 as i64 + j));
+        }
+    }
+    m
+}
+/// The level-1 bins certified reachable from θ0: within the bound, every swept bin in `mask`.
+fn start_set(lv: &Levels, mask: BinMask) -> BinMask {
+    let mut m = [0; 4];
+    for b in bits(start_range(lv)) {
+        let swept = sweep_range(lv.b0, b);
+        if and(swept, mask) == swept {
+            m = set(m, b);
+        }
+    }
+    m
+}
+/// The bins of `m`, ascending.
+fn bits(m: BinMask) -> impl Iterator<Item = usize> {
+    (0..4).flat_map(move |w| {
+        let mut word = m[w];
+        std::iter::from_fn(move || {
+            if word == 0 {
+                return None;
+            }
+            let t = word.trailing_zeros() as usize;
+            word &= word - 1;
+            Some(w * 64 + t)
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bin_sets_wrap_around() {
+        assert_eq!(grow1(single(0)), set(set(single(0), 1), 255));
+        assert_eq!(signed(1, 255), 2);
+        assert_eq!(signed(255, 1), -2);
+        assert_eq!(sweep_range(254, 1), set(set(set(single(254), 255), 0), 1));
+        assert_eq!(dilate_within(single(10), 3, set(set(single(10), 11), 13)), set(single(10), 11));
+        assert_eq!(bits(set(single(3), 200)).collect::<Vec<_>>(), vec![3, 200]);
+    }
+
+    #[test]
+    fn levels_turn_one_bin_within_the_bound() {
+        for length in [0.01, 0.05, 1.0, 2.0, 6.0, 37.3] {
+            let lv = inner_levels(length, std::f64::consts::FRAC_PI_4, 0.3).unwrap();
+            assert!(lv.m as f64 * BIN_WIDTH <= lv.turn, "{length}");
+            assert!(lv.turn <= std::f64::consts::FRAC_PI_4 * lv.ds * (1.0 - 1e-9) + 1e-15);
+            if length > 0.05 {
+                assert_eq!(lv.m, 1, "{length}");
+            }
+        }
+    }
+}

@@ -1,0 +1,626 @@
+//! A map prepared once for the sweep planner ([`crate::planner::sweep`]): for every map cell c
+//! (the human's pivot anywhere in the closed cell) and every orientation bin b (N = 256 bins
+//! of width w = 2π/N, centre θ_b, half width δ = w/2), four 256-bit masks over the bins:
+//!
+//! - `maybe_free` (OUTER approximation): bit b is cleared only if *every* configuration
+//!   (p, θ), p in the cell, |θ − θ_b| ≤ δ, is blocked under SPEC §4's exact rule (no margin);
+//! - `free`, `free_margin`, `free_wide` (INNER approximations): bit b is set only if every
+//!   such configuration keeps the robot disc and the table at a distance ≥ 0, ≥ the checker's
+//!   safety margin, ≥ [`PrepareOptions::wide_clearance`] from every blocking square. The human
+//!   disc does not depend on θ: the planner checks it along the actual path, exactly.
+//!
+//! # Why the bits are sound
+//!
+//! Distances come from one exact Euclidean distance transform on the *half-cell lattice*
+//! (points at multiples of res/2 in the padded grid). A lattice point is "blocked" when it
+//! lies in a closed blocking square. For any lattice point y, the nearest point of the union
+//! of closed squares is `clamp(y, square)` for the nearest square, whose coordinates are y's
+//! own or a square's edge — both multiples of res/2 — so it is a blocked lattice point: the
+//! transform gives the exact distance d(y) from y to the blocking set.
+//!
+//! A part of the footprint is a disc of radius r whose centre sits at distance o from the
+//! human's pivot along θ: x = p + o·u(θ). For p in cell c (centre c̄, |p − c̄| ≤ R_pos =
+//! res/√2) and θ in bin b (|u(θ) − u(θ_b)| ≤ δ), x is within R_pos + o·δ of c̄ + o·u(θ_b),
+//! which is within e (≤ res/(2√2), the largest rounding error over the bins) of a lattice
+//! point y. Distance to a set is 1-Lipschitz, so with s = R_pos + o·δ + e:
+//! - d(y) − s > r + τ ⇒ the disc keeps clearance > τ for all of them (inner, τ ∈ {0, margin,
+//!   wide});
+//! - d(y) + s < r ⇒ the open disc reaches into the blocking set for all of them, and an open
+//!   disc that meets a closed square shares interior points with it (outer).
+//!
+//! The table (a rectangle) is covered by 8 circles along its axis for the inner test (their
+//! union contains the rectangle, so their clearance bounds the table's) and contains 5
+//! inscribed discs of radius min(length, width)/2 for the outer test (if one of them overlaps
+//! a square, the table does). The human disc is inscribed in the footprint too: where it is
+//! certainly blocked for every p in the cell (d(c̄) + R_pos < r_h) the cell is "human blocked"
+//! and its `maybe_free` is empty. δ is widened by 1e-6 relative so the floating-point θ of a
+//! plan (θ0 plus whole bin steps) stays inside the certified bin.
+//!
+//! Conservatism at 5 cm cells and the default footprint: an inner bit needs about 8 cm of
+//! clearance beyond its threshold (R_pos 3.5 cm, rounding ≤ 1.8 cm, o·δ ≤ 2.7 cm), an outer bit
+//! is cleared only when a disc reaches about 8 cm into an obstacle. What lies between is the
+//! *band*, which the planner resolves with exact checks.
+//!
+//! # How it is built
+//!
+//! Eagerly, once: the half-cell transform and, per (part group, threshold, lattice parity), a
+//! bit grid "distance beyond the threshold" (8 thresholds × 4 parities, a few MB). Lazily, per
+//! tile of 64 × 64 cells behind a [`OnceLock`] (thread-safe, `&self`): for each row of the
+//! tile and each bin, the 64 cells' bits are shifted words of those grids (a circle's offset
+//! o·u(θ_b) is a fixed lattice shift per bin), ANDed over the circles, then transposed from
+//! (bin, cell) to (cell, bin). Equal cells share one entry (a palette per tile), so open space
+//! costs two bytes a cell; a tile where the human is blocked everywhere stores nothing.
+//! [`PreparedMap::prepare_all`] builds every tile (two threads).
+//!
+//! The preparation is keyed ([`PreparedMap::key`]) by the checker's map fingerprint (grid,
+//! placement, footprint), its safety margin, the wide threshold and the bin count, so a
+//! sweep planner refuses a preparation of another map instead of planning on stale masks.
+
+use crate::collision::{CollisionChecker, squared_distance_transform};
+use crate::system::SystemParams;
+use nalgebra::{Point2, Vector2};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::f64::consts::{PI, SQRT_2, TAU};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+/// Orientation bins per turn.
+pub const BINS: usize = 256;
+/// Width of one bin (rad).
+pub const BIN_WIDTH: f64 = TAU / BINS as f64;
+/// Cells per tile side (one 64-bit word per tile row).
+const TILE: usize = 64;
+/// Inner covering circles of the table.
+const TABLE_COVER: usize = 8;
+/// Outer inscribed discs of the table.
+const TABLE_INSCRIBED: usize = 5;
+
+/// A set of orientation bins: bit b of word b / 64 is bin b.
+pub type BinMask = [u64; 4];
+
+/// The masks of one cell. See the module docs for what each bit certifies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct CellMasks {
+    /// Outer: a cleared bit is certainly blocked (exact model).
+    pub maybe_free: BinMask,
+    /// Inner: robot and table certainly clear (distance ≥ 0).
+    pub free: BinMask,
+    /// Inner: certainly at least the safety margin clear.
+    pub free_margin: BinMask,
+    /// Inner: certainly at least the wide clearance clear.
+    pub free_wide: BinMask,
+}
+
+/// Settings of a preparation (part of its key).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PrepareOptions {
+    /// Clearance (m) of the "wide" plane the planner prefers when it can; a value that is not
+    /// finite or is below the safety margin makes the wide plane the margin plane.
+    pub wide_clearance: f64,
+}
+
+impl Default for PrepareOptions {
+    fn default() -> Self {
+        Self { wide_clearance: 0.10 }
+    }
+}
+
+/// What a preparation cost so far.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PrepareStats {
+    /// Wall time of the eager part ([`PreparedMap::new`]), ms.
+    pub base_ms: f64,
+    /// Summed wall time of the tiles built so far, ms.
+    pub tiles_ms: f64,
+    /// Tiles built so far (of `tiles_total`).
+    pub tiles_built: u64,
+    /// Tiles in the map.
+    pub tiles_total: u64,
+    /// Bytes held: the bit grids plus every tile built so far.
+    pub bytes: u64,
+}
+
+/// One built tile: a palette of distinct cell masks and each cell's index into it.
+#[derive(Debug)]
+struct Tile {
+    index: Box<[u16]>,
+    entries: Box<[CellMasks]>,
+    /// Bit x of word y: cell (x, y) of the tile is human blocked.
+    human_blocked: Box<[u64; TILE]>,
+}
+
+/// A bit grid over one parity class of the half-cell lattice, padded so that shifted reads
+/// stay inside; reads outside give `fill`.
+#[derive(Debug)]
+struct BitGrid {
+    /// Words per row.
+    stride: usize,
+    rows: usize,
+    /// Columns and rows of padding before index 0.
+    pad: i64,
+    data: Vec<u64>,
+    fill: bool,
+}
+
+impl BitGrid {
+    fn new(cols: usize, rows: usize, pad: i64, fill: bool) -> Self {
+        let total_cols = cols + 2 * pad as usize + TILE;
+        let stride = total_cols.div_ceil(64) + 1;
+        let rows = rows + 2 * pad as usize;
+        let word = if fill { u64::MAX } else { 0 };
+        Self { stride, rows, pad, data: vec![word; stride * rows], fill }
+    }
+
+    fn set(&mut self, x: usize, y: usize, v: bool) {
+        let (x, y) = (x + self.pad as usize, y + self.pad as usize);
+        let (w, b) = (y * self.stride + x / 64, x % 64);
+        if v {
+            self.data[w] |= 1 << b;
+        } else {
+            self.data[w] &= !(1 << b);
+        }
+    }
+
+    /// Bits x0 .. x0 + 64 of row y (bit i = column x0 + i).
+    fn row64(&self, x0: i64, y: i64) -> u64 {
+        let (x, y) = (x0 + self.pad, y + self.pad);
+        let fill = if self.fill { u64::MAX } else { 0 };
+        if y < 0 || y as usize >= self.rows || x < 0 {
+            return fill;
+        }
+        let (w, b) = (x as usize / 64, x as usize % 64);
+        if w + 1 >= self.stride {
+            return fill;
+        }
+        let row = &self.data[y as usize * self.stride..(y as usize + 1) * self.stride];
+        if b == 0 { row[w] } else { (row[w] >> b) | (row[w + 1] << (64 - b)) }
+    }
+
+    fn bytes(&self) -> usize {
+        self.data.len() * 8
+    }
+}
+
+/// A lattice shift: which parity grid, and the offset in its columns and rows.
+#[derive(Debug, Clone, Copy)]
+struct Shift {
+    parity: usize,
+    dx: i64,
+    dy: i64,
+}
+
+/// Circles of one part group sharing thresholds: their shift per bin.
+#[derive(Debug)]
+struct Group {
+    /// `shifts[circle * BINS + bin]`.
+    shifts: Vec<Shift>,
+    circles: usize,
+}
+
+/// The masks of every cell of a map for one footprint, margin and bin count.
+#[derive(Debug)]
+pub struct PreparedMap {
+    key: u64,
+    options: PrepareOptions,
+    system: SystemParams,
+    margin: f64,
+    /// Padded grid placement (the checker's).
+    origin: Point2<f64>,
+    res: f64,
+    width: usize,
+    height: usize,
+    tiles_x: usize,
+    tiles: Vec<OnceLock<Option<Tile>>>,
+    /// Inner robot (3 planes), inner table (3 planes), outer robot, outer table: × 4 parities.
+    grids: Vec<BitGrid>,
+    human: BitGrid,
+    inner_robot: Group,
+    inner_table: Group,
+    outer_robot: Group,
+    outer_table: Group,
+    base_ms: f64,
+    tiles_ns: AtomicU64,
+    tiles_built: AtomicU64,
+    tile_bytes: AtomicU64,
+    /// The checker the planner resolves the band with: the same map, a 1 mm margin.
+    band: CollisionChecker,
+}
+
+/// Indices into `grids` (times 4, plus the parity).
+const G_IN_ROBOT: usize = 0; // 0, 1, 2: free, margin, wide
+const G_IN_TABLE: usize = 3; // 3, 4, 5
+const G_OUT_ROBOT: usize = 6;
+const G_OUT_TABLE: usize = 7;
+
+impl PreparedMap {
+    /// Prepares `checker`'s map and footprint (the eager part: the half-cell distance
+    /// transform and the threshold bit grids; tiles follow lazily or by [`Self::prepare_all`]).
+    pub fn new(checker: &CollisionChecker, options: PrepareOptions) -> Self {
+        let started = Instant::now();
+        let system = *checker.system();
+        let margin = checker.safety_margin();
+        let (width, height, blocked) = checker.padded_grid();
+        let (origin, res) = checker.grid_placement();
+        let wide = if options.wide_clearance.is_finite() { options.wide_clearance.max(margin) } else { margin };
+
+        // The half-cell lattice: (2W + 1) × (2H + 1) points; point (i, j) lies in cell square
+        // (cx, cy) when 2cx ≤ i ≤ 2cx + 2 and likewise in y.
+        let (fw, fh) = (2 * width + 1, 2 * height + 1);
+        let cell_blocked = |cx: i64, cy: i64| {
+            cx < 0 || cy < 0 || cx >= width as i64 || cy >= height as i64 || blocked[cy as usize * width + cx as usize]
+        };
+        let mut fine = vec![false; fw * fh];
+        // Cell columns (rows) a lattice index lies in: one inside a cell, two on an edge.
+        let cells_at = |i: i64| if i % 2 == 1 { [(i - 1) / 2, (i - 1) / 2] } else { [i / 2 - 1, i / 2] };
+        for j in 0..fh as i64 {
+            let cys = cells_at(j);
+            for i in 0..fw as i64 {
+                let cxs = cells_at(i);
+                let b = cxs.iter().any(|&cx| cys.iter().any(|&cy| cell_blocked(cx, cy)));
+                fine[j as usize * fw + i as usize] = b;
+            }
+        }
+        let d2 = squared_distance_transform(&fine, fw, fh);
+        drop(fine);
+
+        let half = 0.5 * res;
+        let r_pos = res / SQRT_2;
+        let delta = 0.5 * BIN_WIDTH * (1.0 + 1e-6) + 1e-12;
+        let mid = 0.5 * system.pivot_distance;
+        let seg = system.table_length / TABLE_COVER as f64;
+        let cover_r = (0.5 * seg).hypot(0.5 * system.table_width);
+        let cover: Vec<f64> =
+            (0..TABLE_COVER).map(|k| mid - 0.5 * system.table_length + (k as f64 + 0.5) * seg).collect();
+        let inscribed_r = 0.5 * system.table_length.min(system.table_width);
+        let span = 0.5 * system.table_length - inscribed_r;
+        let inscribed: Vec<f64> =
+            (0..TABLE_INSCRIBED).map(|k| mid - span + 2.0 * span * k as f64 / (TABLE_INSCRIBED - 1) as f64).collect();
+        let robot = [system.pivot_distance];
+
+        // Shifts and the largest rounding error of a group.
+        let group = |offsets: &[f64]| {
+            let mut shifts = Vec::with_capacity(offsets.len() * BINS);
+            let mut err: f64 = 0.0;
+            for &o in offsets {
+                for b in 0..BINS {
+                    let t = bin_center(b);
+                    let v = Vector2::new(o * t.cos(), o * t.sin()) / half;
+                    let (kx, ky) = (v.x.round(), v.y.round());
+                    err = err.max((v - Vector2::new(kx, ky)).norm() * half);
+                    let (kx, ky) = (kx as i64, ky as i64);
+                    let (px, py) = ((1 + kx).rem_euclid(2), (1 + ky).rem_euclid(2));
+                    let (dx, dy) = ((1 + kx - px).div_euclid(2), (1 + ky - py).div_euclid(2));
+                    shifts.push(Shift { parity: (py * 2 + px) as usize, dx, dy });
+                }
+            }
+            let o_max = offsets.iter().fold(0.0f64, |a, &o| a.max(o.abs()));
+            (Group { shifts, circles: offsets.len() }, r_pos + o_max * delta + err)
+        };
+        let (inner_robot, s_ir) = group(&robot);
+        let (inner_table, s_it) = group(&cover);
+        let (outer_robot, s_or) = group(&robot);
+        let (outer_table, s_ot) = group(&inscribed);
+
+        // Threshold grids in half-cell units: "free" grids hold d > T, "blocked" grids d < A.
+        let pad = ((system.reach() + res) / res).ceil() as i64 + 2;
+        let (cols, rows) = (width + 1, height + 1);
+        let free_threshold = |r: f64, tau: f64, s: f64| ((r + tau + s) / half).powi(2);
+        let blocked_threshold = |r: f64, s: f64| ((r - s).max(0.0) / half).powi(2);
+        let specs: [(bool, f64); 8] = [
+            (true, free_threshold(system.robot_radius, 0.0, s_ir)),
+            (true, free_threshold(system.robot_radius, margin, s_ir)),
+            (true, free_threshold(system.robot_radius, wide, s_ir)),
+            (true, free_threshold(cover_r, 0.0, s_it)),
+            (true, free_threshold(cover_r, margin, s_it)),
+            (true, free_threshold(cover_r, wide, s_it)),
+            (false, blocked_threshold(system.robot_radius, s_or)),
+            (false, blocked_threshold(inscribed_r, s_ot)),
+        ];
+        let mut grids = Vec::with_capacity(32);
+        for &(is_free, t) in &specs {
+            for parity in 0..4 {
+                let (px, py) = (parity % 2, parity / 2);
+                // Outside the lattice everything blocks: free grids read 0, blocked grids 1.
+                let mut g = BitGrid::new(cols, rows, pad, !is_free);
+                for l in 0..rows {
+                    let fy = 2 * l + py;
+                    if fy >= fh {
+                        continue;
+                    }
+                    for j in 0..cols {
+                        let fx = 2 * j + px;
+                        if fx >= fw {
+                            continue;
+                        }
+                        let d = d2[fy * fw + fx];
+                        g.set(j, l, if is_free { f64::from(d) > t } else { f64::from(d) < t });
+                    }
+                }
+                grids.push(g);
+            }
+        }
+        // Human blocked everywhere in the cell: d(c̄) + R_pos < r_h, at cell centres (parity 3).
+        let mut human = BitGrid::new(cols, rows, pad, true);
+        let h_t = ((system.human_radius - r_pos).max(0.0) / half).powi(2);
+        for l in 0..height {
+            for j in 0..width {
+                human.set(j, l, f64::from(d2[(2 * l + 1) * fw + 2 * j + 1]) < h_t);
+            }
+        }
+        drop(d2);
+
+        let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
+        let key = Self::key_for(checker, &options);
+        let band = checker.with_safety_margin(0.001).unwrap_or_else(|_| checker.clone());
+        Self {
+            key,
+            options,
+            system,
+            margin,
+            origin,
+            res,
+            width,
+            height,
+            tiles_x,
+            tiles: (0..tiles_x * tiles_y).map(|_| OnceLock::new()).collect(),
+            grids,
+            human,
+            inner_robot,
+            inner_table,
+            outer_robot,
+            outer_table,
+            base_ms: started.elapsed().as_secs_f64() * 1e3,
+            tiles_ns: AtomicU64::new(0),
+            tiles_built: AtomicU64::new(0),
+            tile_bytes: AtomicU64::new(0),
+            band,
+        }
+    }
+
+    /// The key a preparation of `checker` with `options` has: map fingerprint, footprint,
+    /// safety margin, wide threshold and bin count.
+    pub fn key_for(checker: &CollisionChecker, options: &PrepareOptions) -> u64 {
+        let mut h = crate::collision::Fnv::new();
+        h.word(checker.map_fingerprint());
+        h.word(checker.safety_margin().to_bits());
+        h.word(options.wide_clearance.to_bits());
+        h.word(BINS as u64);
+        h.0
+    }
+
+    /// This preparation's key (see [`Self::key_for`]).
+    pub fn key(&self) -> u64 {
+        self.key
+    }
+
+    /// The options it was prepared with.
+    pub fn options(&self) -> &PrepareOptions {
+        &self.options
+    }
+
+    /// The footprint it was prepared for.
+    pub fn system(&self) -> &SystemParams {
+        &self.system
+    }
+
+    /// The safety margin of the `free_margin` plane.
+    pub fn safety_margin(&self) -> f64 {
+        self.margin
+    }
+
+    /// The 1 mm-margin checker the sweep resolves the band with (same map and footprint).
+    pub fn band_checker(&self) -> &CollisionChecker {
+        &self.band
+    }
+
+    /// Cell size (m).
+    pub fn resolution(&self) -> f64 {
+        self.res
+    }
+
+    /// The padded-grid cell containing `p` (as [`crate::map::Map::cell_of`] does, but in the
+    /// padded grid, whose cell (1, 1) is the map's (0, 0)).
+    pub fn cell_of(&self, p: Point2<f64>) -> (i64, i64) {
+        let fx = ((p.x - self.origin.x) / self.res).floor();
+        let fy = ((p.y - self.origin.y) / self.res).floor();
+        // Saturating casts; NaN becomes 0, which lies in the blocking ring.
+        (fx as i64, fy as i64)
+    }
+
+    /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it.
+    /// Outside the grid: empty masks, human blocked.
+    pub fn masks(&self, ix: i64, iy: i64) -> (&CellMasks, bool) {
+        static EMPTY: CellMasks =
+            CellMasks { maybe_free: [0; 4], free: [0; 4], free_margin: [0; 4], free_wide: [0; 4] };
+        if ix < 0 || iy < 0 || ix >= self.width as i64 || iy >= self.height as i64 {
+            return (&EMPTY, true);
+        }
+        let (ix, iy) = (ix as usize, iy as usize);
+        let t = (iy / TILE) * self.tiles_x + ix / TILE;
+        let Some(slot) = self.tiles.get(t) else { return (&EMPTY, true) };
+        match slot.get_or_init(|| self.build_tile(ix / TILE, iy / TILE)) {
+            None => (&EMPTY, true),
+            Some(tile) => {
+                let (lx, ly) = (ix % TILE, iy % TILE);
+                let entry = tile.entries.get(usize::from(tile.index[ly * TILE + lx])).unwrap_or(&EMPTY);
+                (entry, tile.human_blocked[ly] >> lx & 1 == 1)
+            }
+        }
+    }
+
+    /// Builds every tile now, on up to two threads (the service calls this at start so that
+    /// no request pays for a tile).
+    pub fn prepare_all(&self) {
+        let n = self.tiles.len();
+        std::thread::scope(|scope| {
+            for part in 0..2 {
+                scope.spawn(move || {
+                    for t in (part..n).step_by(2) {
+                        let _ = self.masks(((t % self.tiles_x) * TILE) as i64, ((t / self.tiles_x) * TILE) as i64);
+                    }
+                });
+            }
+        });
+    }
+
+    /// What the preparation cost so far.
+    pub fn stats(&self) -> PrepareStats {
+        let grids: usize = self.grids.iter().map(BitGrid::bytes).sum::<usize>() + self.human.bytes();
+        PrepareStats {
+            base_ms: self.base_ms,
+            tiles_ms: self.tiles_ns.load(Ordering::Relaxed) as f64 / 1e6,
+            tiles_built: self.tiles_built.load(Ordering::Relaxed),
+            tiles_total: self.tiles.len() as u64,
+            bytes: grids as u64 + self.tile_bytes.load(Ordering::Relaxed),
+        }
+    }
+
+    /// One plane's 64 cells of a tile row for bin `b`: the AND (free grids) or OR (blocked
+    /// grids) over the group's circles of the shifted threshold grid.
+    fn row_word(&self, group: &Group, grid: usize, b: usize, x0: i64, y: i64, is_free: bool) -> u64 {
+        let mut acc = if is_free { u64::MAX } else { 0 };
+        for c in 0..group.circles {
+            let s = group.shifts[c * BINS + b];
+            let w = self.grids[grid * 4 + s.parity].row64(x0 + s.dx, y + s.dy);
+            if is_free { acc &= w } else { acc |= w }
+        }
+        acc
+    }
+
+    fn build_tile(&self, tx: usize, ty: usize) -> Option<Tile> {
+        let started = Instant::now();
+        let x0 = (tx * TILE) as i64;
+        let mut human_blocked = Box::new([u64::MAX; TILE]);
+        for (r, hb) in human_blocked.iter_mut().enumerate() {
+            let y = (ty * TILE + r) as i64;
+            let valid =
+                if x0 + TILE as i64 <= self.width as i64 { u64::MAX } else { (1u64 << (self.width - tx * TILE)) - 1 };
+            if (y as usize) < self.height {
+                *hb = self.human.row64(x0, y) | !valid;
+            }
+        }
+        if human_blocked.iter().all(|&w| w == u64::MAX) {
+            self.account(started, 0);
+            return None;
+        }
+        let mut index = vec![0u16; TILE * TILE].into_boxed_slice();
+        let mut entries: Vec<CellMasks> = vec![CellMasks::default()];
+        let mut seen: HashMap<CellMasks, u16> = HashMap::new();
+        seen.insert(CellMasks::default(), 0);
+        // words[plane][bin]: bit x = cell x of the row.
+        let mut words = [[0u64; BINS]; 4];
+        for r in 0..TILE {
+            let hb = human_blocked[r];
+            if hb == u64::MAX {
+                continue;
+            }
+            let y = (ty * TILE + r) as i64;
+            for b in 0..BINS {
+                let blocked = self.row_word(&self.outer_robot, G_OUT_ROBOT, b, x0, y, false)
+                    | self.row_word(&self.outer_table, G_OUT_TABLE, b, x0, y, false);
+                words[0][b] = !(blocked | hb);
+                for plane in 0..3 {
+                    words[plane + 1][b] = self.row_word(&self.inner_robot, G_IN_ROBOT + plane, b, x0, y, true)
+                        & self.row_word(&self.inner_table, G_IN_TABLE + plane, b, x0, y, true);
+                }
+            }
+            // Transpose (bin, cell) → (cell, bin), 64 × 64 blocks.
+            let mut per_cell = [[[0u64; 4]; 4]; TILE];
+            for (plane, plane_words) in words.iter().enumerate() {
+                for q in 0..4 {
+                    let mut block = [0u64; 64];
+                    block.copy_from_slice(&plane_words[q * 64..(q + 1) * 64]);
+                    transpose64(&mut block);
+                    for x in 0..TILE {
+                        per_cell[x][plane][q] = block[x];
+                    }
+                }
+            }
+            for (x, m) in per_cell.iter().enumerate() {
+                if hb >> x & 1 == 1 {
+                    continue; // human blocked: empty masks (entry 0)
+                }
+                let masks = CellMasks { maybe_free: m[0], free: m[1], free_margin: m[2], free_wide: m[3] };
+                let next = entries.len() as u16;
+                let id = *seen.entry(masks).or_insert_with(|| {
+                    entries.push(masks);
+                    next
+                });
+                index[r * TILE + x] = id;
+            }
+        }
+        let bytes = index.len() * 2 + entries.len() * std::mem::size_of::<CellMasks>() + TILE * 8;
+        self.account(started, bytes);
+        Some(Tile { index, entries: entries.into_boxed_slice(), human_blocked })
+    }
+
+    fn account(&self, started: Instant, bytes: usize) {
+        self.tiles_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.tiles_built.fetch_add(1, Ordering::Relaxed);
+        self.tile_bytes.fetch_add(bytes as u64, Ordering::Relaxed);
+    }
+}
+
+/// Centre of bin b: bins tile [−π, π), bin b covers [−π + b·w, −π + (b + 1)·w].
+pub fn bin_center(b: usize) -> f64 {
+    -PI + (b as f64 + 0.5) * BIN_WIDTH
+}
+
+/// The bin containing θ (any unwrapped angle) and θ's offset from that bin's centre, in
+/// [−w/2, w/2].
+pub fn bin_of(theta: f64) -> (usize, f64) {
+    let local = (theta + PI).rem_euclid(TAU) / BIN_WIDTH;
+    let b = (local.floor().max(0.0) as usize).min(BINS - 1);
+    (b, (local - b as f64 - 0.5) * BIN_WIDTH)
+}
+
+/// In-place transpose of a 64 × 64 bit matrix (row i = word i, column j = bit j).
+fn transpose64(a: &mut [u64; 64]) {
+    let mut j = 32usize;
+    let mut m: u64 = 0x0000_0000_FFFF_FFFF;
+    while j != 0 {
+        let mut k = 0usize;
+        while k < 64 {
+            // Swap the upper-right and lower-left j × j blocks.
+            let t = ((a[k] >> j) ^ a[k + j]) & m;
+            a[k] ^= t << j;
+            a[k + j] ^= t;
+            k = (k + j + 1) & !j;
+        }
+        j >>= 1;
+        m ^= m << j;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose_is_a_transpose() {
+        let mut a = [0u64; 64];
+        for (i, w) in a.iter_mut().enumerate() {
+            *w = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (1 << i);
+        }
+        let orig = a;
+        transpose64(&mut a);
+        for i in 0..64 {
+            for j in 0..64 {
+                assert_eq!(a[j] >> i & 1, orig[i] >> j & 1, "{i} {j}");
+            }
+        }
+    }
+
+    #[test]
+    fn bins_cover_the_circle() {
+        for t in [-PI, -1.0, 0.0, 0.5 * BIN_WIDTH, 3.0, PI - 1e-12, 7.0, -20.0] {
+            let (b, f) = bin_of(t);
+            assert!(f.abs() <= 0.5 * BIN_WIDTH + 1e-12, "{t}: {f}");
+            let back = bin_center(b) + f;
+            assert!(((back - t) / TAU - ((back - t) / TAU).round()).abs() < 1e-12, "{t}");
+        }
+    }
+}
