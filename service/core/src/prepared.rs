@@ -221,6 +221,19 @@ pub struct PreparedMap {
     inner_table: Group,
     outer_robot: Group,
     outer_table: Group,
+    /// Exact distance (m) from each half-cell lattice point to the blocking set, for the
+    /// planner's query-time refinements (row-major, `lattice_w` per row).
+    dist: Vec<f32>,
+    lattice_w: usize,
+    lattice_h: usize,
+    /// (offset along θ, radius) of the inner covering circles (robot, table cover) and the
+    /// outer inscribed ones (robot, table inscribed).
+    inner_circles: Vec<(f64, f64)>,
+    outer_circles: Vec<(f64, f64)>,
+    /// Unit vectors of the bin centres.
+    units: Vec<Vector2<f64>>,
+    /// Half bin width, widened for floating point.
+    delta: f64,
     base_ms: f64,
     tiles_ns: AtomicU64,
     tiles_built: AtomicU64,
@@ -350,7 +363,15 @@ impl PreparedMap {
                 human.set(j, l, f64::from(d2[(2 * l + 1) * fw + 2 * j + 1]) < h_t);
             }
         }
+        let dist: Vec<f32> = d2.iter().map(|&d| (f64::from(d).sqrt() * half) as f32).collect();
         drop(d2);
+        let inner_circles: Vec<(f64, f64)> = std::iter::once((system.pivot_distance, system.robot_radius))
+            .chain(cover.iter().map(|&o| (o, cover_r)))
+            .collect();
+        let outer_circles: Vec<(f64, f64)> = std::iter::once((system.pivot_distance, system.robot_radius))
+            .chain(inscribed.iter().map(|&o| (o, inscribed_r)))
+            .collect();
+        let units = (0..BINS).map(|b| Vector2::new(bin_center(b).cos(), bin_center(b).sin())).collect();
 
         let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
         let key = Self::key_for(checker, &options);
@@ -372,6 +393,13 @@ impl PreparedMap {
             inner_table,
             outer_robot,
             outer_table,
+            dist,
+            lattice_w: fw,
+            lattice_h: fh,
+            inner_circles,
+            outer_circles,
+            units,
+            delta,
             base_ms: started.elapsed().as_secs_f64() * 1e3,
             tiles_ns: AtomicU64::new(0),
             tiles_built: AtomicU64::new(0),
@@ -468,7 +496,8 @@ impl PreparedMap {
 
     /// What the preparation cost so far.
     pub fn stats(&self) -> PrepareStats {
-        let grids: usize = self.grids.iter().map(BitGrid::bytes).sum::<usize>() + self.human.bytes();
+        let grids: usize =
+            self.grids.iter().map(BitGrid::bytes).sum::<usize>() + self.human.bytes() + self.dist.len() * 4;
         PrepareStats {
             base_ms: self.base_ms,
             tiles_ms: self.tiles_ns.load(Ordering::Relaxed) as f64 / 1e6,
@@ -476,6 +505,48 @@ impl PreparedMap {
             tiles_total: self.tiles.len() as u64,
             bytes: grids as u64 + self.tile_bytes.load(Ordering::Relaxed),
         }
+    }
+
+    /// The distance (m) from `x`'s nearest half-cell lattice point y to the blocking set, and
+    /// |x − y| (m): d(y) − |x − y| ≤ dist(x) ≤ d(y) + |x − y|, up to 10 µm of f32 rounding
+    /// (callers add it). Outside the lattice everything blocks: (0, 0).
+    fn lattice_distance(&self, x: Point2<f64>) -> (f64, f64) {
+        let half = 0.5 * self.res;
+        let (fx, fy) = ((x.x - self.origin.x) / half, (x.y - self.origin.y) / half);
+        let (i, j) = (fx.round(), fy.round());
+        if !(i >= 0.0 && j >= 0.0 && i < self.lattice_w as f64 && j < self.lattice_h as f64) {
+            return (0.0, 0.0);
+        }
+        let d = self.dist.get(j as usize * self.lattice_w + i as usize).map_or(0.0, |&d| f64::from(d));
+        (d, (fx - i).hypot(fy - j) * half)
+    }
+
+    /// Query-time inner bound: a lower bound (m) on the clearance of the robot disc and the
+    /// table over every configuration with the human within `rho` of `c` and θ in bin `b`
+    /// (≤ 0: not certified). Sharper than the cell masks: no cell radius, exact rounding.
+    /// With `whole_bin` false, θ is exactly the bin's centre (a step that keeps its bin).
+    pub fn inner_clearance(&self, c: Point2<f64>, rho: f64, b: usize, whole_bin: bool) -> f64 {
+        let delta = if whole_bin { self.delta } else { 1e-12 };
+        let u = self.units[b % BINS];
+        let mut best = f64::INFINITY;
+        for &(o, r) in &self.inner_circles {
+            let (d, e) = self.lattice_distance(c + o * u);
+            best = best.min(d - e - rho - o * delta - r - 1e-5);
+            if best <= 0.0 {
+                break;
+            }
+        }
+        best
+    }
+
+    /// Query-time outer test: true when every configuration with the human at `p` and θ in
+    /// bin `b` is certainly blocked (an inscribed disc reaches into the blocking set).
+    pub fn certainly_blocked_at(&self, p: Point2<f64>, b: usize) -> bool {
+        let u = self.units[b % BINS];
+        self.outer_circles.iter().any(|&(o, r)| {
+            let (d, e) = self.lattice_distance(p + o * u);
+            d + e + o * self.delta + 1e-5 < r
+        })
     }
 
     /// One plane's 64 cells of a tile row for bin `b`: the AND (free grids) or OR (blocked

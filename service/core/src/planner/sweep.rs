@@ -93,10 +93,15 @@ pub enum SweepError {
 pub struct SweepCounters {
     /// Solves.
     pub solves: u64,
-    /// Plans certified by the masks alone.
+    /// Plans certified by the cell masks alone.
     pub certified: u64,
-    /// Proven infeasible by the outer propagation (no passage).
+    /// Plans certified by the query-time refinement (exact human positions).
+    pub refined: u64,
+    /// Proven infeasible by the outer propagation (no passage), on the cell masks or
+    /// (`refined_no_passage` of them) on the query-time refinement.
     pub no_passage: u64,
+    /// Proofs that needed the query-time refinement.
+    pub refined_no_passage: u64,
     /// Solves where the masks decided nothing and the band was needed.
     pub band_needed: u64,
     /// Band resolutions that found a plan.
@@ -124,6 +129,16 @@ pub struct Sweep<'a> {
     points: Vec<Point2<f64>>,
     /// Per inner segment: the AND of its cells' (free, margin, wide) masks.
     seg: Vec<[BinMask; 3]>,
+    /// Per inner segment: centre and radius of a disc holding the human's positions.
+    geo: Vec<(Point2<f64>, f64)>,
+    /// Per inner segment: the mask the last forward pass used.
+    masks: Vec<BinMask>,
+    /// Per inner segment and bin: the query-time clearance bound (NaN: not computed yet),
+    /// for θ anywhere in the bin and for θ at its centre (a step that keeps its bin).
+    clb: Vec<[f64; BINS]>,
+    clb_stay: Vec<[f64; BINS]>,
+    /// Per inner segment: the bins a step that keeps its bin may stay on (⊇ `masks`).
+    stays: Vec<BinMask>,
     /// Forward sets R_i per inner level, then the controllable part of them.
     reach: Vec<BinMask>,
     /// Chosen bin per level.
@@ -189,6 +204,11 @@ impl<'a> Sweep<'a> {
             counters: SweepCounters::default(),
             points: Vec::new(),
             seg: Vec::new(),
+            geo: Vec::new(),
+            masks: Vec::new(),
+            clb: Vec::new(),
+            clb_stay: Vec::new(),
+            stays: Vec::new(),
             reach: Vec::new(),
             bins: Vec::new(),
             parent: Vec::new(),
@@ -270,11 +290,11 @@ impl<'a> Sweep<'a> {
         let wide = self.prepared().options().wide_clearance.max(margin);
         let mut reach_s = 0.0;
         for (plane, threshold) in [(2usize, wide), (1, margin), (0, 0.0)] {
-            let reached = self.forward(plane, &lv);
+            let reached = self.forward(plane, None, &lv);
             work.iterations += reached as u64;
             if reached == lv.n {
-                self.extract(plane, &lv);
-                let robot = self.certified_clearance(&lv, threshold, margin, wide);
+                self.extract(&lv);
+                let robot = self.certified_clearance(&lv, threshold, margin, wide, false);
                 work.min_clearance = robot.min(work.human_clearance);
                 self.counters.certified += 1;
                 return PlanOutcome::Found(self.plan(deviation, &lv));
@@ -285,10 +305,37 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let (outer_iterations, proven) = self.outer(deviation, k);
+        let (outer_iterations, proven) = self.outer(deviation, k, false);
         work.iterations += outer_iterations;
         if proven {
             self.counters.no_passage += 1;
+            return PlanOutcome::NoPassage { reach_s };
+        }
+
+        // The same two propagations with query-time bounds at the exact human positions.
+        self.clb.clear();
+        self.clb.resize(lv.n, [f64::NAN; BINS]);
+        self.clb_stay.clear();
+        self.clb_stay.resize(lv.n, [f64::NAN; BINS]);
+        for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
+            let reached = self.forward(plane, Some(threshold), &lv);
+            work.iterations += reached as u64;
+            if reached == lv.n {
+                self.extract(&lv);
+                let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
+                work.min_clearance = robot.min(work.human_clearance);
+                self.counters.refined += 1;
+                return PlanOutcome::Found(self.plan(deviation, &lv));
+            }
+            if plane == 0 {
+                reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
+            }
+        }
+        let (outer_iterations, proven) = self.outer(deviation, k, true);
+        work.iterations += outer_iterations;
+        if proven {
+            self.counters.no_passage += 1;
+            self.counters.refined_no_passage += 1;
             return PlanOutcome::NoPassage { reach_s };
         }
 
@@ -330,6 +377,7 @@ impl<'a> Sweep<'a> {
         self.points.clear();
         self.points.extend((0..=lv.n).map(|i| path.point_at(lv.s(i))));
         self.seg.clear();
+        self.geo.clear();
         work.human_clearance = f64::INFINITY;
         let res = prepared.resolution();
         let mut v = 1usize; // first vertex not yet passed
@@ -358,6 +406,8 @@ impl<'a> Sweep<'a> {
                 lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
                 hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
             }
+            let centre = Point2::from(0.5 * (lo.coords + hi.coords));
+            self.geo.push((centre, 0.5 * (hi - lo).norm()));
             let eps = 1e-9 * res.max(1.0);
             let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
             let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
@@ -382,18 +432,28 @@ impl<'a> Sweep<'a> {
 
     /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
     /// reached (n: the goal).
-    fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
+    /// With `refined = Some(τ)`, a bin is also certified where the query-time bound at the
+    /// segment's exact human positions exceeds τ.
+    fn forward(&mut self, plane: usize, refined: Option<f64>, lv: &Levels) -> usize {
         self.reach.clear();
         self.reach.resize(lv.n + 1, [0; 4]);
+        self.masks.clear();
+        self.masks.resize(lv.n, [0; 4]);
+        self.stays.clear();
+        self.stays.resize(lv.n, [0; 4]);
         self.reach[0] = single(lv.b0);
-        let first = start_set(lv, self.seg[0][plane]);
-        if is_empty(first) {
-            return 0;
-        }
-        self.reach[1] = first;
-        for i in 1..lv.n {
-            let mask = self.seg[i][plane];
-            let next = dilate_within(self.reach[i], lv.m, mask);
+        for i in 0..lv.n {
+            let mut mask = self.seg[i][plane];
+            let mut stay = mask;
+            if let Some(tau) = refined {
+                mask = or(mask, self.refined_bits(i, self.candidates(i, lv), tau, true));
+                if i > 0 {
+                    stay = or(mask, self.refined_bits(i, andnot(self.reach[i], mask), tau, false));
+                }
+            }
+            self.masks[i] = mask;
+            self.stays[i] = stay;
+            let next = if i == 0 { start_set(lv, mask) } else { step(self.reach[i], lv.m, mask, stay) };
             if is_empty(next) {
                 return i;
             }
@@ -402,19 +462,45 @@ impl<'a> Sweep<'a> {
         lv.n
     }
 
+    /// The bins a step of segment i may sweep from the states reached at level i.
+    fn candidates(&self, i: usize, lv: &Levels) -> BinMask {
+        if i == 0 { grow(single(lv.b0), lv.m + 1) } else { grow(self.reach[i], lv.m) }
+    }
+
+    /// The bins of `candidates` whose query-time bound on segment i exceeds `tau` (cached).
+    fn refined_bits(&mut self, i: usize, candidates: BinMask, tau: f64, whole_bin: bool) -> BinMask {
+        let prepared = match &self.prepared {
+            Prepared::Borrowed(p) => *p,
+            Prepared::Shared(p) => &**p,
+        };
+        let (centre, rho) = self.geo[i];
+        let mut m = [0; 4];
+        for b in bits(candidates) {
+            let cache = if whole_bin { &mut self.clb[i][b] } else { &mut self.clb_stay[i][b] };
+            let mut c = *cache;
+            if c.is_nan() {
+                c = prepared.inner_clearance(centre, rho, b, whole_bin);
+                *cache = c;
+            }
+            if c > tau {
+                m = set(m, b);
+            }
+        }
+        m
+    }
+
     /// From the forward sets of `plane`: the controllable states, then a greedy walk from the
     /// start that keeps its bin whenever that still reaches S. Fills `bins`.
-    fn extract(&mut self, plane: usize, lv: &Levels) {
+    fn extract(&mut self, lv: &Levels) {
         // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
         for i in (1..lv.n).rev() {
-            let mask = self.seg[i][plane];
-            let back = dilate_within(self.reach[i + 1], lv.m, mask);
+            let back = step(self.reach[i + 1], lv.m, self.masks[i], self.stays[i]);
             self.reach[i] = and(self.reach[i], back);
         }
         self.bins.clear();
         self.bins.push(lv.b0);
         // Level 1: the start's successors, nearest to θ0 first.
-        let first = and(self.reach[1], start_set(lv, self.seg[0][plane]));
+        let first = and(self.reach[1], start_set(lv, self.masks[0]));
         let mut best = lv.b0;
         let mut best_cost = f64::INFINITY;
         for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
@@ -427,8 +513,7 @@ impl<'a> Sweep<'a> {
         self.bins.push(best);
         for i in 1..lv.n {
             let here = self.bins[i];
-            let mask = self.seg[i][plane];
-            let next = and(dilate_within(single(here), lv.m, mask), self.reach[i + 1]);
+            let next = and(step(single(here), lv.m, self.masks[i], self.stays[i]), self.reach[i + 1]);
             let mut chosen = here;
             'search: for d in 0..=lv.m as i64 {
                 for sign in [1i64, -1] {
@@ -445,17 +530,23 @@ impl<'a> Sweep<'a> {
 
     /// The certified clearance of the robot and table along the chosen bins: per segment the
     /// highest plane that holds every swept bin.
-    fn certified_clearance(&self, lv: &Levels, found: f64, margin: f64, wide: f64) -> f64 {
+    /// `refined`: this solve's query-time bounds are valid (else they are stale).
+    fn certified_clearance(&self, lv: &Levels, found: f64, margin: f64, wide: f64, refined: bool) -> f64 {
         let mut c = f64::INFINITY;
         for i in 0..lv.n {
             let swept = sweep_range(self.bins[i], self.bins[i + 1]);
             let covered = |plane: usize| and(swept, self.seg[i][plane]) == swept;
+            let cache = if self.bins[i] == self.bins[i + 1] && i > 0 { &self.clb_stay } else { &self.clb };
+            let refined = || {
+                let v = bits(swept).map(|b| cache.get(i).map_or(f64::NAN, |c| c[b])).fold(f64::INFINITY, f64::min);
+                if v.is_nan() || !refined { 0.0 } else { v.max(0.0) }
+            };
             let here = if covered(2) {
                 wide
             } else if covered(1) {
                 margin
             } else {
-                0.0
+                refined()
             };
             c = c.min(here.max(found));
         }
@@ -463,7 +554,9 @@ impl<'a> Sweep<'a> {
     }
 
     /// The outer propagation; returns its levels and whether it proved infeasibility.
-    fn outer(&self, deviation: &Deviation, k: f64) -> (u64, bool) {
+    /// With `refined`, bins are also removed where the query-time test at the exact human
+    /// position proves them blocked.
+    fn outer(&self, deviation: &Deviation, k: f64, refined: bool) -> (u64, bool) {
         let path = deviation.path();
         let length = path.length();
         let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
@@ -482,8 +575,16 @@ impl<'a> Sweep<'a> {
         }
         for i in 1..=n {
             let s = if i == n { length } else { i as f64 * ds };
-            let (cx, cy) = prepared.cell_of(path.point_at(s));
+            let p = path.point_at(s);
+            let (cx, cy) = prepared.cell_of(p);
             r = and(grow1(r), prepared.masks(cx, cy).0.maybe_free);
+            if refined {
+                for b in bits(r) {
+                    if prepared.certainly_blocked_at(p, b) {
+                        r[b / 64] &= !(1 << (b % 64));
+                    }
+                }
+            }
             if is_empty(r) {
                 return (i as u64, true);
             }
@@ -500,9 +601,14 @@ impl<'a> Sweep<'a> {
         search: &Search,
         work: &mut Work,
     ) -> Result<(), NoPlanReason> {
-        let prepared = match &self.prepared {
-            Prepared::Borrowed(p) => *p,
-            Prepared::Shared(p) => &**p,
+        // Not borrowed from `self`: the band mutates its buffers while it reads the map.
+        let shared;
+        let prepared: &PreparedMap = match &self.prepared {
+            Prepared::Borrowed(p) => p,
+            Prepared::Shared(p) => {
+                shared = Arc::clone(p);
+                &shared
+            }
         };
         let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
         let n = lv.n;
@@ -512,6 +618,8 @@ impl<'a> Sweep<'a> {
         self.exact.resize(n + 1, [0; 4]);
         self.parent.resize(n + 1, [0; BINS]);
         self.clearance.resize(n + 1, [f32::NAN; BINS]);
+        self.masks.resize(n, [0; 4]);
+        self.stays.resize(n, [0; 4]);
         let budget = self.options.max_band_checks.min(search.max_iterations);
         let mut edges = 0u64;
         let result = (|| {
@@ -520,7 +628,12 @@ impl<'a> Sweep<'a> {
             self.reach[0] = single(lv.b0);
             for i in 0..n {
                 self.clearance[i + 1] = [f32::NAN; BINS];
-                let mask = self.seg[i][0];
+                let refined = self.refined_bits(i, self.candidates(i, lv), 0.0, true);
+                let mask = or(self.seg[i][0], refined);
+                let stay =
+                    if i > 0 { or(mask, self.refined_bits(i, andnot(self.reach[i], mask), 0.0, false)) } else { mask };
+                self.masks[i] = mask;
+                self.stays[i] = stay;
                 let (s0, s1) = (lv.s(i), lv.s(i + 1));
                 let cell = prepared.cell_of(self.points[i + 1]);
                 let maybe = prepared.masks(cell.0, cell.1).0.maybe_free;
@@ -528,7 +641,7 @@ impl<'a> Sweep<'a> {
                     let c = start_set(lv, mask);
                     (c, and(start_range(lv), maybe))
                 } else {
-                    (dilate_within(self.reach[i], lv.m, mask), and(grow(self.reach[i], lv.m), maybe))
+                    (step(self.reach[i], lv.m, mask, stay), and(grow(self.reach[i], lv.m), maybe))
                 };
                 let mut found = certified;
                 for b in bits(andnot(candidates, certified)) {
@@ -605,8 +718,7 @@ impl<'a> Sweep<'a> {
             self.bins[i] = if has(self.exact[i + 1], b) {
                 usize::from(self.parent[i + 1][b])
             } else {
-                let mask = self.seg[i][0];
-                let from = and(dilate_within(single(b), lv.m, mask), and(self.reach[i], mask));
+                let from = and(step(single(b), lv.m, self.masks[i], self.stays[i]), self.reach[i]);
                 (0..=lv.m as i64)
                     .flat_map(|d| [d, -d])
                     .map(|d| wrap_bin(b as i64 + d))
@@ -694,6 +806,9 @@ fn has(m: BinMask, b: usize) -> bool {
 fn and(a: BinMask, b: BinMask) -> BinMask {
     [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
 }
+fn or(a: BinMask, b: BinMask) -> BinMask {
+    [a[0] | b[0], a[1] | b[1], a[2] | b[2], a[3] | b[3]]
+}
 fn andnot(a: BinMask, b: BinMask) -> BinMask {
     [a[0] & !b[0], a[1] & !b[1], a[2] & !b[2], a[3] & !b[3]]
 }
@@ -719,6 +834,11 @@ fn dilate_within(from: BinMask, steps: usize, within: BinMask) -> BinMask {
         m = and(grow1(m), within);
     }
     m
+}
+/// One level step: moves of up to `steps` bins through bins of `turn` (every swept bin
+/// certified for its whole width), or staying on a bin of `stay` (certified at its centre).
+fn step(from: BinMask, steps: usize, turn: BinMask, stay: BinMask) -> BinMask {
+    or(dilate_within(from, steps, turn), and(from, stay))
 }
 fn wrap_bin(b: i64) -> usize {
     b.rem_euclid(BINS as i64) as usize
