@@ -12,6 +12,7 @@ use tandem::daemon::{DaemonOptions, serve};
 use tandem_client::{BackupPlan, Client, DeviationEvent, MonoTime, PlanStatus, Planner, ServerEndpoint};
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::system::SystemParams;
 
 fn open_client(name: &str) -> Client {
@@ -77,8 +78,10 @@ fn end_to_end(c: &mut Criterion) {
     let name = format!("bench-e2e-{}", std::process::id());
     let stop = AtomicBool::new(false);
     let options = DaemonOptions { service: name.clone(), ..Default::default() };
+    let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+    prepared.prepare_all();
     std::thread::scope(|scope| {
-        let daemon = scope.spawn(|| serve(&checker, None, &options, &stop));
+        let daemon = scope.spawn(|| serve(&checker, &prepared, None, &options, &stop));
         let mut client = open_client(&name);
         let mut group = c.benchmark_group("end_to_end_request");
         #[allow(clippy::single_element_loop)] // the guided planner joins once the daemon loads a model

@@ -24,8 +24,10 @@ use tandem_client::{
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::planner::{
-    DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, PlanResult, Predictor, Rrt, RrtOptions, Search,
+    DEFAULT_MAX_ITERATIONS, FallbackReason, Guided, GuidedOptions, PlanResult, Predictor, Rrt, RrtOptions, Search,
+    Sweep, SweepError, SweepOptions,
 };
+use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
 use tracing::{debug, error, info, info_span, warn};
 
@@ -51,6 +53,8 @@ pub struct DaemonOptions {
     pub rrt: RrtOptions,
     /// The guided planner's options, its fallback's RRT options included.
     pub guided: GuidedOptions,
+    /// The sweep's options (it runs first on every request).
+    pub sweep: SweepOptions,
     /// The planner for requests that leave the choice to the service (`auto`).
     pub default_planner: Planner,
     /// Iteration budget per request, besides the time budget.
@@ -68,12 +72,24 @@ impl Default for DaemonOptions {
             workers: None,
             rrt: RrtOptions::default(),
             guided: GuidedOptions::default(),
-            // Measured (`tandem eval`): plain RRT's median is below GuidanceNet's inference
-            // time alone on every real map, so `auto` means plain RRT; guided on request.
-            default_planner: Planner::Rrt,
+            sweep: SweepOptions::default(),
+            // Measured (README, "When each planner is the right choice"): the sweep answers
+            // with a plan or a proof in microseconds; what it leaves undecided goes to plain RRT.
+            default_planner: Planner::Sweep,
             max_iterations: DEFAULT_MAX_ITERATIONS,
         }
     }
+}
+
+/// Why the daemon could not serve.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// The transport failed (or SIGINT/SIGTERM arrived while opening).
+    #[error(transparent)]
+    Transport(#[from] ServerError),
+    /// The prepared map is not a preparation of the checker's map and footprint.
+    #[error(transparent)]
+    Preparation(#[from] SweepError),
 }
 
 /// What a daemon run did.
@@ -96,10 +112,13 @@ pub struct ServeSummary {
 /// waits behind a whole batch.
 pub fn serve(
     checker: &CollisionChecker,
+    prepared: &PreparedMap,
     predictor: Option<&dyn Predictor>,
     options: &DaemonOptions,
     stop: &AtomicBool,
-) -> Result<ServeSummary, ServerError> {
+) -> Result<ServeSummary, DaemonError> {
+    // Fail before opening the endpoint if the preparation is of another map.
+    Sweep::new(checker, prepared, options.sweep)?;
     let endpoint = ServerEndpoint::builder()
         .service(options.service.clone())
         .max_clients(options.max_clients)
@@ -124,7 +143,8 @@ pub fn serve(
         });
         for _ in 0..workers {
             scope.spawn(|| {
-                let mut planners = Planners::new(checker, predictor, options);
+                // Checked above: the preparation fits the checker.
+                let Ok(mut planners) = Planners::new(checker, prepared, predictor, options) else { return };
                 while let Some(request) = queue.pop() {
                     let counter = if answer_request(&mut planners, options, request) { &answered } else { &failed };
                     counter.fetch_add(1, Ordering::Relaxed);
@@ -265,38 +285,54 @@ fn report(sent: Result<(), ServerError>) -> bool {
 /// capacity the largest request so far needed.
 #[derive(Debug)]
 pub struct Planners<'a> {
+    sweep: Sweep<'a>,
     rrt: Rrt<'a>,
     guided: Guided<'a>,
     system: SystemParams,
 }
 
 impl<'a> Planners<'a> {
-    /// Plain and guided RRT on `checker`; `predictor` (GuidanceNet on the same map) serves
-    /// the guided planner, which without it answers with plain RRT as `fallback`.
-    pub fn new(checker: &'a CollisionChecker, predictor: Option<&'a dyn Predictor>, options: &DaemonOptions) -> Self {
-        Self {
+    /// The sweep on `prepared`, plain and guided RRT on `checker`; `predictor` (GuidanceNet
+    /// on the same map) serves the guided planner, which without it answers with plain RRT as
+    /// `fallback`.
+    ///
+    /// # Errors
+    /// [`SweepError`] when `prepared` is not a preparation of `checker`'s map and footprint.
+    pub fn new(
+        checker: &'a CollisionChecker,
+        prepared: &'a PreparedMap,
+        predictor: Option<&'a dyn Predictor>,
+        options: &DaemonOptions,
+    ) -> Result<Self, SweepError> {
+        Ok(Self {
+            sweep: Sweep::new(checker, prepared, options.sweep)?,
             rrt: Rrt::new(checker, options.rrt),
             guided: Guided::new(checker, predictor, options.guided),
             system: *checker.system(),
-        }
+        })
     }
 }
 
 /// Plans one validated event under the deadline policy (pure: no transport).
+///
+/// The sweep runs first, whatever was asked: it proves infeasibility in microseconds, and a
+/// proven `infeasible` goes out at once. Otherwise `auto`/`sweep` requests get the sweep's
+/// plan (or, where it cannot decide, plain RRT's as `fallback`), and `rrt`/`guided` requests
+/// get that planner's plan — or the sweep's as `fallback` when that planner finds none in time.
 pub fn plan_event(
     planners: &mut Planners<'_>,
     options: &DaemonOptions,
     event: &DeviationEvent,
     now: MonoTime,
 ) -> BackupPlan {
+    let started = Instant::now();
     let deadline = event.deadline();
     if deadline.has_passed() || deadline <= now {
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlinePassed));
     }
     let planner = event.planner().unwrap_or(options.default_planner);
-    if planner == Planner::Lattice || planner == Planner::Sweep {
-        // The lattice is a yardstick with no time bound: never on the real-time path. The
-        // daemon does not hold a prepared map for the sweep (yet).
+    if planner == Planner::Lattice {
+        // The lattice is a yardstick with no time bound: never on the real-time path.
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::Unsupported));
     }
     let respond_by =
@@ -311,28 +347,48 @@ pub fn plan_event(
         return BackupPlan::without_path(PlanStatus::NoPlan, None);
     }
     tracing::Span::current().record("planner", planner.name());
-    let search =
-        Search { seed: event.seed(), deadline: Instant::now() + budget, max_iterations: options.max_iterations };
-    // Without a model, or when the prediction fails, the guided planner answers with plain
-    // RRT and says so: the plan goes out as `fallback`, never as a guided one.
+    let search = Search { seed: event.seed(), deadline: started + budget, max_iterations: options.max_iterations };
     let deviation = event.deviation();
-    let result = match planner {
-        Planner::Guided => planners.guided.solve(deviation, &search),
-        Planner::Rrt | Planner::Lattice | Planner::Sweep => planners.rrt.solve(deviation, &search),
+    let swept = planners.sweep.solve(deviation, &search);
+    let mut result = match (planner, swept.status()) {
+        (_, PlanStatus::Infeasible) | (Planner::Sweep, PlanStatus::Ok) => swept,
+        (Planner::Sweep, _) => {
+            debug!(reason = ?swept.reason(), "sweep undecided: plain RRT answers");
+            let mut rrt = planners.rrt.solve(deviation, &search);
+            rrt.fallback = rrt.plan().is_some().then_some(FallbackReason::SweepUndecided);
+            rrt
+        }
+        (requested, _) => {
+            // Without a model, or when the prediction fails, the guided planner answers with
+            // plain RRT and says so: the plan goes out as `fallback`, never as a guided one.
+            let own = match requested {
+                Planner::Guided => planners.guided.solve(deviation, &search),
+                _ => planners.rrt.solve(deviation, &search),
+            };
+            match (own.plan(), swept.plan()) {
+                (None, Some(_)) => PlanResult { fallback: Some(FallbackReason::NotFoundInTime(requested)), ..swept },
+                _ => own,
+            }
+        }
     };
+    result.stats.time_ms = started.elapsed().as_secs_f64() * 1e3;
     debug!(time_ms = result.stats.time_ms, inference_ms = ?result.stats.inference_ms, iterations = result.stats.iterations, checks = result.stats.collision_checks, "planned");
     to_backup_plan(deviation, &planners.system, &result)
 }
 
 /// The wire form of a planner's result.
 pub fn to_backup_plan(deviation: &Deviation, system: &SystemParams, result: &PlanResult) -> BackupPlan {
-    let mut plan = BackupPlan::without_path(result.status(), None);
+    let mut plan = BackupPlan::without_path(result.status(), result.infeasible_reason());
     plan.planner = Some(result.planner);
+    plan.reach_s = result.reach_s();
     plan.stats = PlanStats {
         time_ms: result.stats.time_ms,
         inference_ms: result.stats.inference_ms.unwrap_or(0.0),
         iterations: result.stats.iterations,
         collision_checks: result.stats.collision_checks,
+        min_clearance: result.stats.min_clearance,
+        below_margin: result.stats.below_margin.unwrap_or(false),
+        total_rotation: result.stats.total_rotation,
         ..PlanStats::default()
     };
     if let Some(p) = result.plan() {

@@ -93,12 +93,16 @@ impl PlannerStats {
 pub struct Comparison {
     /// Deviation length (m); `None` for all lengths together.
     pub length: Option<u32>,
-    /// Feasible deviations (the lattice found a plan) compared.
+    /// Deviations compared (those the sweep does not prove infeasible).
     pub cases: usize,
     /// Plain RRT.
     pub rrt: PlannerStats,
     /// Guided RRT, inference included.
     pub guided: PlannerStats,
+    /// The sweep planner (no runs when it was not evaluated).
+    pub sweep: PlannerStats,
+    /// Median plain-RRT time over the sweep's median time.
+    pub sweep_speedup: Option<f64>,
     /// Median plain-RRT time over median guided time.
     pub speedup: Option<f64>,
     /// The same without the guided planner's inference: what the guidance does to the search.
@@ -149,10 +153,11 @@ pub fn compare(runs: &[Run], budget_ms: f64) -> Vec<Comparison> {
 
 fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison {
     let by = |planner: Planner| -> Vec<&Run> { runs.iter().copied().filter(|r| r.planner == planner).collect() };
-    let (rrt, guided) = (by(Planner::Rrt), by(Planner::Guided));
+    let (rrt, guided, sweep) = (by(Planner::Rrt), by(Planner::Guided), by(Planner::Sweep));
     let cases: std::collections::BTreeSet<usize> = runs.iter().map(|r| r.case).collect();
     let rrt_stats = PlannerStats::of(&rrt, budget_ms);
     let guided_stats = PlannerStats::of(&guided, budget_ms);
+    let sweep_stats = PlannerStats::of(&sweep, budget_ms);
     Comparison {
         length,
         cases: cases.len(),
@@ -160,8 +165,10 @@ fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison 
         search_speedup: ratio(rrt_stats.search_ms, guided_stats.search_ms),
         slowest_half: slowest(&rrt, &guided, budget_ms, 0.5),
         slowest_tenth: slowest(&rrt, &guided, budget_ms, 0.9),
+        sweep_speedup: ratio(rrt_stats.time_ms, sweep_stats.time_ms),
         rrt: rrt_stats,
         guided: guided_stats,
+        sweep: sweep_stats,
     }
 }
 

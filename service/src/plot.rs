@@ -15,8 +15,17 @@ const GAP: f64 = 90.0;
 /// Planner series: name in the legend, colour, how to read it, and a small x offset so
 /// that the bars do not overlap.
 type Series = (&'static str, &'static str, fn(&Comparison) -> &PlannerStats, f64);
-const SERIES: [Series; 2] =
-    [("plain RRT", "#d62728", |c| &c.rrt, -0.06), ("guided RRT (GuidanceNet)", "#1f77b4", |c| &c.guided, 0.06)];
+const SERIES: [Series; 3] = [
+    ("plain RRT", "#d62728", |c| &c.rrt, -0.08),
+    ("guided RRT (GuidanceNet)", "#1f77b4", |c| &c.guided, 0.0),
+    ("sweep (prepared map)", "#2ca02c", |c| &c.sweep, 0.08),
+];
+
+/// The series that have runs in `rows` (the sweep only where it was evaluated).
+fn present(rows: &[&Comparison]) -> impl Iterator<Item = &'static Series> {
+    let rows: Vec<&Comparison> = rows.to_vec();
+    SERIES.iter().filter(move |s| rows.iter().any(|c| (s.2)(c).runs > 0))
+}
 
 /// The figure for the per-length comparisons (the all-lengths entry is ignored).
 pub fn fig2_svg(comparisons: &[Comparison], title: &str, subtitle: &str) -> String {
@@ -51,7 +60,7 @@ pub fn fig2_svg(comparisons: &[Comparison], title: &str, subtitle: &str) -> Stri
 fn time_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max): (f64, f64)) {
     let values: Vec<f64> = rows
         .iter()
-        .flat_map(|c| SERIES.iter().filter_map(move |s| (s.2)(c).time_ms))
+        .flat_map(|c| present(rows).filter_map(move |s| (s.2)(c).time_ms))
         .flat_map(|q| [q.q1, q.q3, q.median])
         .filter(|v| *v > 0.0)
         .collect();
@@ -82,7 +91,7 @@ fn time_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max):
         );
     }
     x_ticks(svg, rows, &x);
-    for (_, color, get, dx) in SERIES {
+    for &(_, color, get, dx) in present(rows) {
         let pts: Vec<(f64, f64)> = rows
             .iter()
             .filter_map(|c| {
@@ -99,7 +108,7 @@ fn time_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_max):
             .collect();
         series(svg, &pts, color);
     }
-    legend(svg, left + 12.0, MARGIN_T + 14.0);
+    legend(svg, rows, left + 12.0, MARGIN_T + 14.0);
     let _ = writeln!(
         svg,
         r##"<text x="{:.1}" y="{:.1}" fill="#555" font-size="11">bars: interquartile range; no plan within the budget counts as the budget</text>"##,
@@ -130,7 +139,7 @@ fn success_panel(svg: &mut String, rows: &[&Comparison], left: f64, (x_min, x_ma
         );
     }
     x_ticks(svg, rows, &x);
-    for (_, color, get, dx) in SERIES {
+    for &(_, color, get, dx) in present(rows) {
         let pts: Vec<(f64, f64)> =
             rows.iter().filter_map(|c| Some((x(f64::from(c.length?) + dx), y(get(c).success_rate)))).collect();
         series(svg, &pts, color);
@@ -174,8 +183,8 @@ fn series(svg: &mut String, pts: &[(f64, f64)], color: &str) {
     }
 }
 
-fn legend(svg: &mut String, x: f64, y: f64) {
-    for (k, (name, color, _, _)) in SERIES.iter().enumerate() {
+fn legend(svg: &mut String, rows: &[&Comparison], x: f64, y: f64) {
+    for (k, (name, color, _, _)) in present(rows).enumerate() {
         let yy = y + k as f64 * 18.0;
         let _ = writeln!(
             svg,

@@ -195,7 +195,7 @@ fn blocked_starts_blocked_paths_and_no_passage_have_their_reasons() {
     let (through, _) = sweep_outcome(&map, std::f64::consts::PI, &[[7.0, 5.0], [12.0, 5.0]]);
     assert!(matches!(through.outcome, PlanOutcome::HumanPathBlocked { s } if s > 2.6 && s < 2.75), "{through:?}");
     assert_eq!(through.status(), PlanStatus::Infeasible);
-    assert_eq!(through.infeasible_reason(), Some("path_blocked"));
+    assert_eq!(through.infeasible_reason(), Some(tandem_core::ErrorReason::PathBlocked));
 
     // The robot pushed into a wall faster than it can turn (tests/planners.rs): proven.
     let mut wall = Map::filled(400, 200, 0.05, Point2::origin(), CellState::Free).unwrap();
@@ -208,7 +208,7 @@ fn blocked_starts_blocked_paths_and_no_passage_have_their_reasons() {
     let PlanOutcome::NoPassage { reach_s } = pushed.outcome else { panic!("{pushed:?}") };
     assert!((0.0..1.0).contains(&reach_s), "{reach_s}");
     assert_eq!(pushed.status(), PlanStatus::Infeasible);
-    assert_eq!(pushed.infeasible_reason(), Some("no_passage"));
+    assert_eq!(pushed.infeasible_reason(), Some(tandem_core::ErrorReason::NoPassage));
     assert!(pushed.reason().is_some_and(|r| r.contains("no passage")));
     // Walking away is certified without exact checks (5 cm from the wall at the start).
     let (away, dev) = sweep_outcome(&wall, 0.0, &[[2.0, 5.0], [0.5, 5.0]]);

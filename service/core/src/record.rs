@@ -36,6 +36,9 @@ pub struct PlanRecord {
     /// Why there is no plan (any status but ok/fallback).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub reason: Option<String>,
+    /// The reason in words, where `reason` is a code.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub detail: Option<String>,
     /// With `infeasible`: how far the system can get (SPEC §10, [`PlanResult::reach_s`]).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub reach_s: Option<f64>,
@@ -61,7 +64,11 @@ impl PlanRecord {
         let human_path = deviation.path().to_pairs();
         let mut record = Self::new(map, system, deviation.theta0(), human_path, result.status(), Some(result.planner));
         record.stats = result.stats.clone();
-        record.reason = result.reason();
+        // SPEC §10: an infeasible plan's `reason` is its code; the sentence goes to `detail`.
+        match result.infeasible_reason() {
+            Some(code) => (record.reason, record.detail) = (Some(code.name().into()), result.reason()),
+            None => record.reason = result.reason(),
+        }
         record.reach_s = result.reach_s();
         if let Some(plan) = result.plan() {
             record.waypoints = plan.waypoints.iter().map(|w| [w.s, w.theta]).collect();
@@ -106,6 +113,7 @@ impl PlanRecord {
             theta_at_vertices: Vec::new(),
             stats: PlanStats::default(),
             reason: None,
+            detail: None,
             reach_s: None,
             case: None,
             seed: None,

@@ -15,7 +15,10 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
-use tandem_core::planner::{DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search};
+use tandem_core::planner::{
+    DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search, Sweep, SweepOptions,
+};
+use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
 use tandem_core::system::SystemParams;
 use tandem_models::GuidanceModel;
@@ -112,7 +115,16 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 .collect(),
         };
         let predictor = NetPredictor { model: &model, map: &map };
-        let contenders = Contenders { checker: &checker, predictor: &predictor, guided, budget };
+        let prepare_started = std::time::Instant::now();
+        let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+        prepared.prepare_all();
+        eprintln!(
+            "{}: map prepared for the sweep in {:.0} ms, {:.1} MB",
+            map_ref.label(),
+            prepare_started.elapsed().as_secs_f64() * 1e3,
+            prepared.stats().bytes as f64 / 1e6
+        );
+        let contenders = Contenders { checker: &checker, prepared: &prepared, predictor: &predictor, guided, budget };
         let bar = progress_bar(cases.len() as u64, &format!("eval {}", map_ref.label()));
         let per_case: Vec<CaseOutcome> = pool.install(|| {
             cases
@@ -170,7 +182,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         budget_ms: args.budget_ms,
         guided_options: guided,
         seeds: args.seeds,
-        protocol: "per deviation: lattice marks infeasible (skipped); then for each seed plain and guided RRT, order alternating; time includes inference; a failure counts as the budget",
+        protocol: "per deviation: the sweep's proof marks infeasible (skipped); then for each seed plain RRT, guided RRT and the sweep, order alternating; time includes inference; a failure counts as the budget; angular error against the lattice's least-rotation plans",
         machine: Machine { cpus: std::thread::available_parallelism().map_or(1, |n| n.get()), jobs: args.jobs },
         angular_error: AngularError::of(&all_predictions),
         angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&all_predictions)),
@@ -255,6 +267,7 @@ struct CaseOutcome {
 /// The planners `eval` compares on one deviation, built once per test map.
 struct Contenders<'a> {
     checker: &'a CollisionChecker,
+    prepared: &'a PreparedMap,
     predictor: &'a NetPredictor<'a>,
     guided: GuidedOptions,
     budget: Duration,
@@ -264,8 +277,15 @@ impl Contenders<'_> {
     fn eval_case(&self, map_ref: &MapRef, case: usize, spec: &CaseSpec, seeds: u64) -> CaseOutcome {
         let empty = CaseOutcome { prediction: None, runs: Vec::new(), plans: Vec::new() };
         let Ok(deviation) = Deviation::from_pairs(spec.theta0, &spec.human_path) else { return empty };
+        let Ok(mut sweep) = Sweep::new(self.checker, self.prepared, SweepOptions::default()) else { return empty };
+        let search = || Search { max_iterations: DEFAULT_MAX_ITERATIONS, ..Search::within(self.budget) };
+        // The sweep's proof marks a deviation infeasible: then no planner can succeed.
+        if sweep.solve(&deviation, &search()).status() == tandem_core::PlanStatus::Infeasible {
+            return empty;
+        }
+        // The angular error is measured against the lattice's least-rotation plans.
         let lattice = Lattice::new(self.checker, LatticeOptions::default()).solve(&deviation);
-        let Some(label) = lattice.plan().map(|p| p.theta_at_vertices(&deviation)) else { return empty };
+        let label = lattice.plan().map(|p| p.theta_at_vertices(&deviation)).unwrap_or_default();
         let prediction = self.predictor.predict_thetas(&deviation).unwrap_or_default();
         let length = deviation.path().length().round() as u32;
         let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
@@ -273,15 +293,15 @@ impl Contenders<'_> {
         let mut guided = Guided::new(self.checker, Some(self.predictor), self.guided);
         for seed in 0..seeds {
             let order = if (case as u64 + seed).is_multiple_of(2) {
-                [Planner::Rrt, Planner::Guided]
+                [Planner::Rrt, Planner::Guided, Planner::Sweep]
             } else {
-                [Planner::Guided, Planner::Rrt]
+                [Planner::Sweep, Planner::Guided, Planner::Rrt]
             };
             for planner in order {
-                let search =
-                    Search { max_iterations: DEFAULT_MAX_ITERATIONS, ..Search::within(self.budget) }.with_seed(seed);
+                let search = search().with_seed(seed);
                 let result = match planner {
                     Planner::Guided => guided.solve(&deviation, &search),
+                    Planner::Sweep => sweep.solve(&deviation, &search),
                     _ => rrt.solve(&deviation, &search),
                 };
                 out.runs.push(Run {
@@ -373,7 +393,7 @@ fn print_comparison(c: &Comparison) {
     };
     let slow = slow("half", &c.slowest_half) + &slow("tenth", &c.slowest_tenth);
     eprintln!(
-        "  l = {}: {} cases, median rrt {} ms ({:.0} %), guided {} ms ({:.0} %, inference {} ms), speedup {} (search alone {}){}",
+        "  l = {}: {} cases, median rrt {} ms ({:.0} %), guided {} ms ({:.0} %, inference {} ms), sweep {} ms ({:.0} %, {} × plain), speedup {} (search alone {}){}",
         c.length.map_or("all".into(), |l| l.to_string()),
         c.cases,
         med(&c.rrt),
@@ -381,6 +401,9 @@ fn print_comparison(c: &Comparison) {
         med(&c.guided),
         c.guided.success_rate * 100.0,
         c.guided.inference_ms.map_or("-".into(), |q| format!("{:.2}", q.median)),
+        c.sweep.time_ms.map_or("-".into(), |q| format!("{:.4}", q.median)),
+        c.sweep.success_rate * 100.0,
+        c.sweep_speedup.map_or("-".into(), |s| format!("{s:.0}")),
         c.speedup.map_or("-".into(), |s| format!("{s:.2}×")),
         c.search_speedup.map_or("-".into(), |s| format!("{s:.2}×")),
         slow

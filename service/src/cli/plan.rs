@@ -13,7 +13,9 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
-use tandem_core::planner::{AnyPlanner, DEFAULT_MAX_ITERATIONS, GuidedOptions, PlannerConfig, Predictor, RrtOptions, Search};
+use tandem_core::planner::{
+    AnyPlanner, DEFAULT_MAX_ITERATIONS, GuidedOptions, PlannerConfig, Predictor, RrtOptions, Search,
+};
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CasesFile, MapRef, PlanRecord, PlansFile};
 use tandem_core::stats::{quantile, sorted_finite};
@@ -158,8 +160,12 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
     };
     let predictor = predictor(model, &map);
     let prepared = prepare(&checker, &job);
-    let mut planner =
-        AnyPlanner::with_prepared(&checker, &job.config, predictor.as_ref().map(|p| p as &dyn Predictor), prepared.as_ref())?;
+    let mut planner = AnyPlanner::with_prepared(
+        &checker,
+        &job.config,
+        predictor.as_ref().map(|p| p as &dyn Predictor),
+        prepared.as_ref(),
+    )?;
     let record = plan_record(&mut planner, &job, &map_ref, &system, theta0, human_path, job.seed);
     write_json(&record, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)

@@ -10,6 +10,7 @@ use tandem::daemon::{DaemonOptions, serve};
 use tandem::guidance::NetPredictor;
 use tandem_core::Planner;
 use tandem_core::planner::Predictor;
+use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::MapRef;
 
 #[derive(Debug, clap::Args)]
@@ -65,6 +66,17 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
     if options.default_planner == Planner::Lattice || options.default_planner == Planner::Sweep {
         anyhow::bail!("--default-planner lattice: the lattice has no time bound and never serves requests");
     }
+    let started = std::time::Instant::now();
+    let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+    prepared.prepare_all();
+    let stats = prepared.stats();
+    eprintln!(
+        "tandem serve: map prepared for the sweep in {:.0} ms ({} of {} tiles, {:.1} MB)",
+        started.elapsed().as_secs_f64() * 1e3,
+        stats.tiles_built,
+        stats.tiles_total,
+        stats.bytes as f64 / 1e6
+    );
     let model = if args.no_model { None } else { super::plan::guidance_model(Planner::Guided, args.model.as_deref())? };
     let predictor = model.as_ref().map(|model| NetPredictor { model, map: &map });
     eprintln!(
@@ -76,8 +88,9 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
             |d| d.display().to_string()
         )
     );
-    let summary = serve(&checker, predictor.as_ref().map(|p| p as &dyn Predictor), &options, &AtomicBool::new(false))
-        .context("the planner service failed")?;
+    let summary =
+        serve(&checker, &prepared, predictor.as_ref().map(|p| p as &dyn Predictor), &options, &AtomicBool::new(false))
+            .context("the planner service failed")?;
     eprintln!("served {} requests, answered {}", summary.requests, summary.answered);
     Ok(ExitCode::SUCCESS)
 }

@@ -150,8 +150,7 @@ impl CollisionChecker {
         }
         let mut c = self.clone();
         c.margin = margin;
-        c.table_half =
-            Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
+        c.table_half = Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
         c.table_cuboid = Cuboid::new(c.table_half);
         Ok(c)
     }
@@ -230,7 +229,6 @@ impl CollisionChecker {
         });
         best - r
     }
-
 
     /// The footprint it checks.
     pub fn system(&self) -> &SystemParams {

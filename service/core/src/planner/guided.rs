@@ -120,9 +120,16 @@ pub trait Predictor: Sync {
     fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String>;
 }
 
-/// Why the guided planner handed a request to plain RRT.
+/// Why a request was answered by another planner than the one that should have: the plan
+/// goes out as `fallback`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FallbackReason {
+    /// The sweep could not decide (the band) and plain RRT found the plan.
+    #[error("the sweep could not decide within its resolution; plain RRT found the plan")]
+    SweepUndecided,
+    /// The requested planner found no plan in time; the sweep's plan answers.
+    #[error("{0} found no plan in time; the sweep's plan answers")]
+    NotFoundInTime(tandem_types::Planner),
     /// No model is loaded.
     #[error("no guidance model loaded")]
     NoModel,

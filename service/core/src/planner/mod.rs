@@ -22,7 +22,7 @@ use crate::plan::{Plan, PlanStats};
 use crate::prepared::{PrepareOptions, PreparedMap};
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
-use tandem_types::{PlanStatus, Planner};
+use tandem_types::{ErrorReason, PlanStatus, Planner};
 
 /// The iteration budget of a search unless the caller gives another.
 pub const DEFAULT_MAX_ITERATIONS: u64 = 100_000;
@@ -155,7 +155,7 @@ impl PlanResult {
     /// A sentence on why there is no plan (or why the fallback answered); `None` for `ok`.
     pub fn reason(&self) -> Option<String> {
         match &self.outcome {
-            PlanOutcome::Found(_) => self.fallback.as_ref().map(|why| format!("found by plain RRT: {why}")),
+            PlanOutcome::Found(_) => self.fallback.as_ref().map(|why| format!("fallback: {why}")),
             PlanOutcome::StartInCollision => Some("the start configuration is not free".into()),
             PlanOutcome::HumanPathBlocked { s } => Some(format!("the human's own path is blocked at s = {s:.2} m")),
             PlanOutcome::NoPassage { reach_s } => Some(format!(
@@ -179,11 +179,11 @@ impl PlanResult {
 
     /// The SPEC §10 `reason` code of an infeasible result (`start_blocked`, `path_blocked`,
     /// `no_passage`).
-    pub fn infeasible_reason(&self) -> Option<&'static str> {
+    pub fn infeasible_reason(&self) -> Option<ErrorReason> {
         match self.outcome {
-            PlanOutcome::StartInCollision => Some("start_blocked"),
-            PlanOutcome::HumanPathBlocked { .. } => Some("path_blocked"),
-            PlanOutcome::NoPassage { .. } => Some("no_passage"),
+            PlanOutcome::StartInCollision => Some(ErrorReason::StartBlocked),
+            PlanOutcome::HumanPathBlocked { .. } => Some(ErrorReason::PathBlocked),
+            PlanOutcome::NoPassage { .. } => Some(ErrorReason::NoPassage),
             PlanOutcome::Found(_) | PlanOutcome::NoPlan { .. } => None,
         }
     }
