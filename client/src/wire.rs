@@ -52,9 +52,27 @@ pub enum WireError {
         /// Points given.
         len: usize,
     },
-    /// The human path's length is not a finite positive number.
-    #[error("human path has zero (or no finite) length")]
-    ZeroLength,
+    /// The human path is shorter than [`tandem_types::MIN_PATH_LENGTH`].
+    #[error("human path is {0} m long, shorter than the {min} m a deviation needs", min = tandem_types::MIN_PATH_LENGTH)]
+    ZeroLength(f64),
+    /// A number is finite but out of the range a deviation may have.
+    #[error("`{field}` = {value} is out of range (|value| ≤ {limit})")]
+    OutOfRange {
+        /// Which value.
+        field: String,
+        /// What it was.
+        value: f64,
+        /// The bound on its magnitude.
+        limit: f64,
+    },
+    /// A reserved byte is not zero (a peer built from another layout, or garbage).
+    #[error("reserved byte {index} is {value}, must be 0")]
+    ReservedNotZero {
+        /// Which byte of `reserved`.
+        index: usize,
+        /// What it held.
+        value: u8,
+    },
     /// The human path has more points than a request can carry.
     #[error("human path has {len} points, more than the {max} a request can carry")]
     PathTooLong {
@@ -119,7 +137,10 @@ impl WireError {
     #[must_use]
     pub fn reason(&self) -> ErrorReason {
         match self {
-            Self::EmptyPath | Self::ZeroLength => ErrorReason::EmptyPath,
+            Self::EmptyPath => ErrorReason::EmptyPath,
+            Self::ZeroLength(_) => ErrorReason::ZeroLength,
+            Self::OutOfRange { .. } => ErrorReason::OutOfRange,
+            Self::ReservedNotZero { .. } => ErrorReason::ReservedNotZero,
             Self::TooFewPoints { .. } => ErrorReason::TooFewPoints,
             Self::PathTooLong { .. } => ErrorReason::PathTooLong,
             Self::NonFinite { .. } => ErrorReason::NonFinite,
@@ -141,7 +162,8 @@ impl From<InputError> for WireError {
             InputError::TooFewPoints(0) => Self::EmptyPath,
             InputError::TooFewPoints(len) => Self::TooFewPoints { len },
             InputError::TooManyPoints(len) => Self::PathTooLong { len, max: MAX_PATH_POINTS },
-            InputError::ZeroLength => Self::ZeroLength,
+            InputError::ZeroLength(s) => Self::ZeroLength(s),
+            InputError::OutOfRange { field, value, limit } => Self::OutOfRange { field, value, limit },
         }
     }
 }
@@ -544,6 +566,9 @@ impl TryFrom<&DeviationRequest> for DeviationEvent {
     type Error = WireError;
 
     fn try_from(raw: &DeviationRequest) -> Result<Self, WireError> {
+        if let Some((index, &value)) = raw.reserved.iter().enumerate().find(|(_, b)| **b != 0) {
+            return Err(WireError::ReservedNotZero { index, value });
+        }
         let len = usize::try_from(raw.path_len).unwrap_or(usize::MAX);
         if len == 0 {
             return Err(WireError::EmptyPath);
@@ -823,7 +848,7 @@ mod tests {
         assert_eq!(err, WireError::TooFewPoints { len: 1 });
         assert_eq!(err.reason(), ErrorReason::TooFewPoints);
         // A path of equal points has no length: refused the same way on both sides.
-        assert_eq!(DeviationEvent::new(0.0, vec![[1.0, 1.0]; 3], deadline()), Err(WireError::ZeroLength));
+        assert_eq!(DeviationEvent::new(0.0, vec![[1.0, 1.0]; 3], deadline()), Err(WireError::ZeroLength(0.0)));
     }
 
     #[test]
@@ -857,6 +882,15 @@ mod tests {
         let mut raw = good;
         raw.deadline_ns = 0;
         assert_eq!(DeviationEvent::try_from(&raw), Err(WireError::MissingDeadline));
+
+        let mut raw = good;
+        raw.reserved[2] = 7;
+        assert_eq!(DeviationEvent::try_from(&raw), Err(WireError::ReservedNotZero { index: 2, value: 7 }));
+
+        let mut raw = good;
+        raw.path[1] = [1e15, 1e15];
+        let err = DeviationEvent::try_from(&raw).unwrap_err();
+        assert!(matches!(err, WireError::OutOfRange { .. }) && err.reason() == ErrorReason::OutOfRange, "{err}");
 
         for code in [0, 5, 255] {
             let mut raw = good;

@@ -343,8 +343,9 @@ pub fn plan_event(
     }
     tracing::Span::current().record("budget_us", budget.as_micros() as u64);
     if budget < options.min_budget {
+        // Refused at once with its own reason: `no_plan` would claim a search that never ran.
         warn!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
-        return BackupPlan::without_path(PlanStatus::NoPlan, None);
+        return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlineTooShort));
     }
     tracing::Span::current().record("planner", planner.name());
     let search = Search { seed: event.seed(), deadline: started + budget, max_iterations: options.max_iterations };

@@ -127,7 +127,7 @@ fn bad_inputs_get_typed_outcomes() {
         assert_eq!(bad(0.0, &[]), InputError::TooFewPoints(0));
         let long: Vec<[f64; 2]> = (0..65).map(|i| [2.0 + 0.05 * i as f64, 5.0]).collect();
         assert_eq!(bad(0.0, &long), InputError::TooManyPoints(65));
-        assert_eq!(bad(0.0, &[[2.0, 5.0], [2.0, 5.0]]), InputError::ZeroLength);
+        assert_eq!(bad(0.0, &[[2.0, 5.0], [2.0, 5.0]]), InputError::ZeroLength(0.0));
     }
 }
 

@@ -9,6 +9,18 @@ use serde::ser::{Serialize, SerializeStruct, Serializer};
 /// Most points a human path may have (SPEC §5): what a request carries and a planner takes.
 pub const MAX_PATH_POINTS: usize = 64;
 
+/// Largest |x| or |y| of a path point (m): 100 km covers any building's map frame, and keeps
+/// every sum and product of the planners far from floating-point overflow.
+pub const MAX_COORDINATE: f64 = 1e5;
+
+/// Largest |θ0| (rad). θ0 is unwrapped (SPEC §2) but at |θ| ≳ 1e16 adding a turn no longer
+/// changes it; 1e4 rad leaves turns of 1e-9 rad exact.
+pub const MAX_THETA0: f64 = 1e4;
+
+/// Shortest path (m): below a millimetre a deviation has nothing to plan, and steps of a few
+/// ulps would make arc lengths meaningless.
+pub const MIN_PATH_LENGTH: f64 = 1e-3;
+
 /// Why a deviation event is not a well-formed request.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InputError {
@@ -28,9 +40,19 @@ pub enum InputError {
     /// The path has more than [`MAX_PATH_POINTS`] points.
     #[error("the human path has {0} points; at most {MAX_PATH_POINTS} are allowed")]
     TooManyPoints(usize),
-    /// The path's length is not a finite positive number (all points equal, or it overflows).
-    #[error("the human path's length must be a finite number > 0")]
-    ZeroLength,
+    /// The path is shorter than [`MIN_PATH_LENGTH`] (all points equal, or steps of a few ulps).
+    #[error("the human path is {0} m long; it must be at least {MIN_PATH_LENGTH} m")]
+    ZeroLength(f64),
+    /// A number is finite but outside the range a deviation may have.
+    #[error("`{field}` = {value} is out of range (|value| ≤ {limit})")]
+    OutOfRange {
+        /// The exact value's name, e.g. `human_path[3].y` or `theta0`.
+        field: String,
+        /// What it was.
+        value: f64,
+        /// The bound on its magnitude ([`MAX_COORDINATE`], [`MAX_THETA0`]).
+        limit: f64,
+    },
 }
 
 impl InputError {
@@ -39,7 +61,9 @@ impl InputError {
     pub fn reason(&self) -> ErrorReason {
         match self {
             Self::NotFinite { .. } => ErrorReason::NonFinite,
-            Self::TooFewPoints(0) | Self::ZeroLength => ErrorReason::EmptyPath,
+            Self::OutOfRange { .. } => ErrorReason::OutOfRange,
+            Self::ZeroLength(_) => ErrorReason::ZeroLength,
+            Self::TooFewPoints(0) => ErrorReason::EmptyPath,
             Self::TooFewPoints(_) => ErrorReason::TooFewPoints,
             Self::TooManyPoints(_) => ErrorReason::PathTooLong,
         }
@@ -69,9 +93,12 @@ impl HumanPath {
         }
         for (i, p) in points.iter().enumerate() {
             for (axis, value) in [("x", p.x), ("y", p.y)] {
+                let field = || format!("human_path[{i}].{axis}");
                 if !value.is_finite() {
-                    let field = format!("human_path[{i}].{axis}");
-                    return Err(InputError::NotFinite { what: "human_path", field, value });
+                    return Err(InputError::NotFinite { what: "human_path", field: field(), value });
+                }
+                if value.abs() > MAX_COORDINATE {
+                    return Err(InputError::OutOfRange { field: field(), value, limit: MAX_COORDINATE });
                 }
             }
         }
@@ -82,8 +109,9 @@ impl HumanPath {
             s += (w[1] - w[0]).norm();
             cumulative.push(s);
         }
-        if !(s > 0.0 && s.is_finite()) {
-            return Err(InputError::ZeroLength);
+        // Finite: every point is within MAX_COORDINATE.
+        if s < MIN_PATH_LENGTH {
+            return Err(InputError::ZeroLength(s));
         }
         Ok(Self { points, cumulative })
     }
@@ -141,6 +169,9 @@ impl Deviation {
         if !theta0.is_finite() {
             return Err(InputError::NotFinite { what: "theta0", field: "theta0".into(), value: theta0 });
         }
+        if theta0.abs() > MAX_THETA0 {
+            return Err(InputError::OutOfRange { field: "theta0".into(), value: theta0, limit: MAX_THETA0 });
+        }
         Ok(Self { theta0, path: HumanPath::new(points)? })
     }
 
@@ -191,14 +222,20 @@ mod tests {
     fn bad_paths_are_typed_errors() {
         assert_eq!(HumanPath::new(vec![Point2::origin()]).unwrap_err(), InputError::TooFewPoints(1));
         assert_eq!(HumanPath::new(vec![Point2::origin(); 65]).unwrap_err(), InputError::TooManyPoints(65));
-        assert_eq!(HumanPath::new(vec![Point2::origin(); 3]).unwrap_err(), InputError::ZeroLength);
+        assert_eq!(HumanPath::new(vec![Point2::origin(); 3]).unwrap_err(), InputError::ZeroLength(0.0));
         assert!(matches!(
             HumanPath::new(vec![Point2::origin(), Point2::new(f64::NAN, 0.0)]),
             Err(InputError::NotFinite { ref field, .. }) if field == "human_path[1].x"
         ));
         assert!(matches!(Deviation::new(f64::INFINITY, vec![]), Err(InputError::NotFinite { what: "theta0", .. })));
-        // Overflowing lengths are not lengths.
-        assert_eq!(Deviation::from_pairs(0.0, &[[-f64::MAX, 0.0], [f64::MAX, 0.0]]), Err(InputError::ZeroLength));
+        // Huge coordinates, huge θ0 and steps of an ulp are refused with their real reason.
+        assert!(matches!(
+            Deviation::from_pairs(0.0, &[[-f64::MAX, 0.0], [f64::MAX, 0.0]]),
+            Err(InputError::OutOfRange { ref field, .. }) if field == "human_path[0].x"
+        ));
+        assert!(matches!(Deviation::from_pairs(1e16, &[[0.0, 0.0], [1.0, 0.0]]), Err(InputError::OutOfRange { .. })));
+        assert_eq!(Deviation::from_pairs(0.0, &[[0.0, 0.0], [5e-324, 0.0]]), Err(InputError::ZeroLength(5e-324)));
+        assert!(Deviation::from_pairs(-9999.0, &[[-1e5, 1e5], [-99_999.0, 1e5]]).is_ok());
     }
 
     #[test]
@@ -206,5 +243,6 @@ mod tests {
         assert_eq!(InputError::TooFewPoints(0).reason(), ErrorReason::EmptyPath);
         assert_eq!(InputError::TooFewPoints(1).reason(), ErrorReason::TooFewPoints);
         assert_eq!(InputError::TooManyPoints(65).reason(), ErrorReason::PathTooLong);
+        assert_eq!(InputError::ZeroLength(0.0).reason(), ErrorReason::ZeroLength);
     }
 }

@@ -15,5 +15,5 @@ pub mod deviation;
 pub mod stats;
 pub mod vocabulary;
 
-pub use deviation::{Deviation, HumanPath, InputError, MAX_PATH_POINTS};
+pub use deviation::{Deviation, HumanPath, InputError, MAX_COORDINATE, MAX_PATH_POINTS, MAX_THETA0, MIN_PATH_LENGTH};
 pub use vocabulary::{ErrorReason, PlanStatus, Planner, UnknownCode, UnknownName};

@@ -133,7 +133,7 @@ vocabulary_enum! {
     /// Why a request was refused (with `bad_request`) or why no plan can exist (with
     /// `infeasible`: `start_blocked`, `path_blocked`, `no_passage`, SPEC §10).
     ErrorReason, "error reason" {
-        /// The human path had no point, or has zero length.
+        /// The human path had no point.
         EmptyPath = 1, "empty_path",
         /// The human path was longer than [`crate::MAX_PATH_POINTS`].
         PathTooLong = 2, "path_too_long",
@@ -159,6 +159,15 @@ vocabulary_enum! {
         PathBlocked = 12, "path_blocked",
         /// Infeasible: start and human path are free, but no orientation profile passes.
         NoPassage = 13, "no_passage",
+        /// A finite number outside the range a deviation may have (coordinates, θ0).
+        OutOfRange = 14, "out_of_range",
+        /// The human path is shorter than a millimetre.
+        ZeroLength = 15, "zero_length",
+        /// A reserved byte that must be zero was not.
+        ReservedNotZero = 16, "reserved_not_zero",
+        /// The deadline (or the budget hint) leaves less time than the service needs to plan
+        /// and answer: refused at once, so the client's fail-safe can act.
+        DeadlineTooShort = 17, "deadline_too_short",
     }
 }
 

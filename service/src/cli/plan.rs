@@ -159,7 +159,7 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
         _ => bail!("give both --start X,Y,THETA and --path X,Y ..., or neither"),
     };
     let predictor = predictor(model, &map);
-    let prepared = prepare(&checker, &job);
+    let prepared = prepare(&checker, &job, false);
     let mut planner = AnyPlanner::with_prepared(
         &checker,
         &job.config,
@@ -171,9 +171,26 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
     Ok(ExitCode::SUCCESS)
 }
 
-/// The sweep planner's prepared map (lazy, per tile), `None` for the other planners.
-fn prepare(checker: &tandem_core::collision::CollisionChecker, job: &Job) -> Option<PreparedMap> {
-    matches!(job.config, PlannerConfig::Sweep(_)).then(|| PreparedMap::new(checker, PrepareOptions::default()))
+/// The sweep planner's prepared map, `None` for the other planners. For a cases file it is
+/// prepared whole before the first case, so that no plan's time holds the preparation; a
+/// single plan prepares only the tiles it touches.
+fn prepare(checker: &tandem_core::collision::CollisionChecker, job: &Job, whole: bool) -> Option<PreparedMap> {
+    if !matches!(job.config, PlannerConfig::Sweep(_)) {
+        return None;
+    }
+    let started = std::time::Instant::now();
+    let prepared = PreparedMap::new(checker, PrepareOptions::default());
+    if whole {
+        prepared.prepare_all();
+        let stats = prepared.stats();
+        eprintln!(
+            "map prepared for the sweep in {:.0} ms: {} tiles, {:.1} MB",
+            started.elapsed().as_secs_f64() * 1e3,
+            stats.tiles_built,
+            stats.bytes as f64 / 1e6
+        );
+    }
+    Some(prepared)
 }
 
 /// Validates one deviation (once) and plans it, or records why it is a bad request.
@@ -204,7 +221,7 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceM
     let predictor = predictor(model, &map);
     let predictor = predictor.as_ref().map(|p| p as &dyn Predictor);
     // One preparation for every worker; built per tile as the cases reach it.
-    let prepared = prepare(&checker, &job);
+    let prepared = prepare(&checker, &job, true);
     AnyPlanner::with_prepared(&checker, &job.config, predictor, prepared.as_ref())?;
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build()?;

@@ -63,7 +63,7 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         default_planner: args.default_planner,
         ..Default::default()
     };
-    if options.default_planner == Planner::Lattice || options.default_planner == Planner::Sweep {
+    if options.default_planner == Planner::Lattice {
         anyhow::bail!("--default-planner lattice: the lattice has no time bound and never serves requests");
     }
     let started = std::time::Instant::now();
