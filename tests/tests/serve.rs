@@ -122,12 +122,16 @@ fn bad_requests_get_bad_request_and_the_service_keeps_serving() {
 
     let good = event(case, Duration::from_secs(5)).to_request(RequestId(0), MonoTime::now());
     type Fault = (&'static str, fn(&mut DeviationRequest), ErrorReason);
-    let faults: [Fault; 6] = [
+    let faults: [Fault; 10] = [
         ("NaN θ0", |r| r.theta0 = f64::NAN, ErrorReason::NonFinite),
         ("infinite point", |r| r.path[1][0] = f64::INFINITY, ErrorReason::NonFinite),
         ("too many points", |r| r.path_len = 65, ErrorReason::PathTooLong),
         ("empty path", |r| r.path_len = 0, ErrorReason::EmptyPath),
         ("one point", |r| r.path_len = 1, ErrorReason::TooFewPoints),
+        ("a point at (1e15, 1e15)", |r| r.path[1] = [1e15, 1e15], ErrorReason::OutOfRange),
+        ("θ0 = 1e17", |r| r.theta0 = 1e17, ErrorReason::OutOfRange),
+        ("a reserved byte set", |r| r.reserved[1] = 9, ErrorReason::ReservedNotZero),
+        ("a 1 ns budget", |r| r.budget_ns = 1, ErrorReason::DeadlineTooShort),
         (
             "deadline in the past",
             |r| r.deadline_ns = MonoTime::now().as_nanos() - 1_000_000,
