@@ -836,6 +836,52 @@ mod tests {
         );
     }
 
+    /// The byte layout docs/PROTOCOL.md publishes. A change here must change the type names'
+    /// versions (iceoryx2 compares only name, size and alignment) and that document.
+    #[test]
+    fn layouts_are_the_published_ones() {
+        use core::mem::{align_of, offset_of, size_of};
+        assert_eq!((size_of::<RequestHeader>(), align_of::<RequestHeader>()), (16, 16));
+        assert_eq!((size_of::<DeviationRequest>(), align_of::<DeviationRequest>()), (1080, 8));
+        let r = [
+            offset_of!(DeviationRequest, request_id),
+            offset_of!(DeviationRequest, sent_at_ns),
+            offset_of!(DeviationRequest, deadline_ns),
+            offset_of!(DeviationRequest, seed),
+            offset_of!(DeviationRequest, budget_ns),
+            offset_of!(DeviationRequest, theta0),
+            offset_of!(DeviationRequest, path),
+            offset_of!(DeviationRequest, path_len),
+            offset_of!(DeviationRequest, planner),
+            offset_of!(DeviationRequest, reserved),
+        ];
+        assert_eq!(r, [0, 8, 16, 24, 32, 40, 48, 1072, 1076, 1077]);
+        assert_eq!((size_of::<PlanResponse>(), align_of::<PlanResponse>()), (8800, 8));
+        let p = [
+            offset_of!(PlanResponse, request_id),
+            offset_of!(PlanResponse, received_at_ns),
+            offset_of!(PlanResponse, sent_at_ns),
+            offset_of!(PlanResponse, time_ms),
+            offset_of!(PlanResponse, inference_ms),
+            offset_of!(PlanResponse, iterations),
+            offset_of!(PlanResponse, collision_checks),
+            offset_of!(PlanResponse, reach_s),
+            offset_of!(PlanResponse, min_clearance),
+            offset_of!(PlanResponse, total_rotation),
+            offset_of!(PlanResponse, waypoints),
+            offset_of!(PlanResponse, robot_path),
+            offset_of!(PlanResponse, theta_at_vertices),
+            offset_of!(PlanResponse, waypoint_len),
+            offset_of!(PlanResponse, vertex_len),
+            offset_of!(PlanResponse, status),
+            offset_of!(PlanResponse, planner),
+            offset_of!(PlanResponse, reason),
+            offset_of!(PlanResponse, flags),
+            offset_of!(PlanResponse, reserved),
+        ];
+        assert_eq!(p, [0, 8, 16, 24, 32, 40, 48, 56, 64, 72, 80, 4176, 8272, 8784, 8788, 8792, 8793, 8794, 8795, 8796]);
+    }
+
     /// Regression: a 1-point path used to pass the wire and come back `empty_path` from the
     /// planner; the wire now accepts exactly what the planners accept.
     #[test]
