@@ -8,7 +8,7 @@
 //! returns the plan with the least total rotation (smooth plans make good training labels).
 //! The lattice ignores time budgets: it is a yardstick, not a real-time planner.
 
-use super::{NoPlanReason, PlanOutcome, PlanResult, Timing, precheck};
+use super::{EXACT_MARGIN, NoPlanReason, PlanOutcome, PlanResult, Timing, exactly_blocked, precheck};
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::plan::Plan;
@@ -49,9 +49,28 @@ impl<'a> Lattice<'a> {
         Self { checker, options }
     }
 
-    /// Runs the lattice search on one deviation (no time bound: it is a yardstick).
+    /// Runs the lattice search on one deviation (no time bound: it is a yardstick). Where
+    /// the start or the human's path is closer than the margin but exactly free, it searches
+    /// with the 1 mm [`EXACT_MARGIN`] instead and flags the plan `below_margin`.
     pub fn solve(&self, deviation: &Deviation) -> PlanResult {
-        plan(self.checker, deviation, &self.options)
+        let result = plan(self.checker, deviation, &self.options);
+        if !matches!(result.outcome, PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. }) {
+            return result;
+        }
+        if let Some(proven) = exactly_blocked(self.checker, deviation) {
+            return PlanResult { outcome: proven, ..result };
+        }
+        let Ok(exact) = self.checker.with_safety_margin(EXACT_MARGIN) else { return result };
+        let mut result = plan(&exact, deviation, &self.options);
+        match result.outcome {
+            PlanOutcome::Found(_) => result.stats.below_margin = Some(true),
+            // Exactly free, but within the exact checker's hair: not a proof.
+            PlanOutcome::StartInCollision | PlanOutcome::HumanPathBlocked { .. } => {
+                result.outcome = PlanOutcome::NoPlan { reason: NoPlanReason::WithinExactMargin };
+            }
+            _ => {}
+        }
+        result
     }
 }
 

@@ -98,6 +98,9 @@ pub enum NoPlanReason {
     Exhausted,
     /// The lattice would exceed its node limit.
     TooLarge,
+    /// The start or the human's path is free under the exact rule but closer to an obstacle
+    /// than [`EXACT_MARGIN`]: too close to plan a certified motion from.
+    WithinExactMargin,
     /// The sweep planner's exact band resolution found no plan at its resolution, and its
     /// outer approximation does not prove that none exists.
     Undecided,
@@ -111,6 +114,7 @@ impl NoPlanReason {
             NoPlanReason::IterationBudget => "iteration budget exhausted",
             NoPlanReason::Exhausted => "no backup path exists at the lattice's resolution",
             NoPlanReason::TooLarge => "the lattice would exceed its node limit",
+            NoPlanReason::WithinExactMargin => "the start or the human's path is within 1 mm of an obstacle",
             NoPlanReason::Undecided => "no plan found at the sweep's resolution, and none proven impossible",
         }
     }
@@ -312,6 +316,33 @@ impl Timing {
             ..PlanStats::default()
         }
     }
+}
+
+/// The margin (m) of the checker that plans where the user's margin cannot be kept: a hair
+/// of conservatism against the exact rule of SPEC §4, and what lets motion checks sample.
+pub const EXACT_MARGIN: f64 = 1e-3;
+
+/// SPEC §4's exact verdict on the start and on the human's own disc along the path: the
+/// outcome that proves no plan can exist, or `None` when both are free.
+pub(crate) fn exactly_blocked(checker: &CollisionChecker, deviation: &Deviation) -> Option<PlanOutcome> {
+    let path = deviation.path();
+    if !checker.exact_free(&crate::system::Configuration::new(path.start(), deviation.theta0())) {
+        return Some(PlanOutcome::StartInCollision);
+    }
+    let r = checker.system().human_radius;
+    let blocked = path.points().windows(2).position(|w| checker.exact_segment_disc_clearance(w[0], w[1], r) < 0.0)?;
+    // The first blocked point of that segment, to 1 mm: step by the exact clearance (the
+    // disc cannot meet an obstacle before it has moved that far), at least 1 mm.
+    let (s0, s1) = (path.vertex_s().get(blocked).copied()?, path.vertex_s().get(blocked + 1).copied()?);
+    let mut s = s0;
+    while s < s1 {
+        let c = checker.exact_disc_clearance(path.point_at(s), r);
+        if c < 0.0 {
+            break;
+        }
+        s += c.max(1e-3);
+    }
+    Some(PlanOutcome::HumanPathBlocked { s: s.min(s1) })
 }
 
 /// The checks that decide "no plan exists" before any search: q0 free, the human's path free.

@@ -6,7 +6,7 @@
 //! step in s with the rotation clamped to the turn-rate bound, so every edge is a legal
 //! motion and the search wastes nothing on backward or too-fast steps.
 
-use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing, precheck};
+use super::{EXACT_MARGIN, NoPlanReason, PlanOutcome, PlanResult, Search, Timing, exactly_blocked, precheck};
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::plan::Plan;
@@ -67,6 +67,10 @@ impl Sampler for UniformSampler {
 #[derive(Debug)]
 pub struct Rrt<'a> {
     checker: &'a CollisionChecker,
+    /// The same map with the 1 mm [`EXACT_MARGIN`], built on first need: where the start or
+    /// the human's path is closer than the margin, the RRT plans with it (SPEC §6: the margin
+    /// is a preference) and flags the plan `below_margin`.
+    exact: Option<CollisionChecker>,
     options: RrtOptions,
     nodes: Vec<Node>,
     path: Vec<Node>,
@@ -75,7 +79,7 @@ pub struct Rrt<'a> {
 impl<'a> Rrt<'a> {
     /// A planner on `checker`'s map and footprint.
     pub fn new(checker: &'a CollisionChecker, options: RrtOptions) -> Self {
-        Self { checker, options, nodes: Vec::new(), path: Vec::new() }
+        Self { checker, exact: None, options, nodes: Vec::new(), path: Vec::new() }
     }
 
     /// The options it plans with.
@@ -101,16 +105,36 @@ impl<'a> Rrt<'a> {
         timing: Timing,
     ) -> PlanResult {
         let planner = timing.planner;
-        let mut motion = MotionChecker::new(self.checker, deviation.path());
-        let finish = |outcome, motion: &MotionChecker, iterations, tree_size: usize| PlanResult {
-            outcome,
-            stats: timing.stats(iterations, tree_size as u64, motion.checks),
-            planner,
-            fallback: None,
+        let mut below_margin = false;
+        let finish = |outcome, motion: &MotionChecker, iterations, tree_size: usize, below_margin: bool| {
+            let mut stats = timing.stats(iterations, tree_size as u64, motion.checks);
+            if matches!(outcome, PlanOutcome::Found(_)) {
+                stats.below_margin = Some(below_margin);
+            }
+            PlanResult { outcome, stats, planner, fallback: None }
         };
+        let mut motion = MotionChecker::new(self.checker, deviation.path());
+        if let Err(outcome) = precheck(&mut motion, deviation) {
+            // Within the margin of the start or of the human's path: refuse only what the
+            // exact rule blocks, plan the rest closer than the margin.
+            if let Some(proven) = exactly_blocked(self.checker, deviation) {
+                return finish(proven, &motion, 0, 0, false);
+            }
+            if self.exact.is_none() {
+                self.exact = self.checker.with_safety_margin(EXACT_MARGIN).ok();
+            }
+            let Some(exact) = self.exact.as_ref() else { return finish(outcome, &motion, 0, 0, false) };
+            below_margin = true;
+            let checks = motion.checks;
+            motion = MotionChecker::new(exact, deviation.path());
+            motion.checks = checks;
+        }
         let c0 = match precheck(&mut motion, deviation) {
             Ok(c) => c,
-            Err(outcome) => return finish(outcome, &motion, 0, 0),
+            Err(_) => {
+                let outcome = PlanOutcome::NoPlan { reason: NoPlanReason::WithinExactMargin };
+                return finish(outcome, &motion, 0, 0, below_margin);
+            }
         };
         let options = self.options;
         let length = deviation.path().length();
@@ -124,14 +148,14 @@ impl<'a> Rrt<'a> {
         // The guess first: follow it as far as it stays free.
         if let Some(goal) = follow_guess(&mut motion, nodes, guess, length) {
             let plan = extract_plan(&mut motion, nodes, &mut self.path, goal, &options, &mut rng);
-            return finish(PlanOutcome::Found(plan), &motion, 0, nodes.len());
+            return finish(PlanOutcome::Found(plan), &motion, 0, nodes.len(), below_margin);
         }
 
         let mut iterations = 0u64;
         while iterations < search.max_iterations {
             if iterations.is_multiple_of(16) && Instant::now() >= search.deadline {
                 let outcome = PlanOutcome::NoPlan { reason: NoPlanReason::TimeBudget };
-                return finish(outcome, &motion, iterations, nodes.len());
+                return finish(outcome, &motion, iterations, nodes.len(), below_margin);
             }
             iterations += 1;
             let target = sampler.sample(&mut rng);
@@ -143,11 +167,11 @@ impl<'a> Rrt<'a> {
             if new.s >= length {
                 let goal = nodes.len() - 1;
                 let plan = extract_plan(&mut motion, nodes, &mut self.path, goal, &options, &mut rng);
-                return finish(PlanOutcome::Found(plan), &motion, iterations, nodes.len());
+                return finish(PlanOutcome::Found(plan), &motion, iterations, nodes.len(), below_margin);
             }
         }
         let outcome = PlanOutcome::NoPlan { reason: NoPlanReason::IterationBudget };
-        finish(outcome, &motion, iterations, nodes.len())
+        finish(outcome, &motion, iterations, nodes.len(), below_margin)
     }
 }
 
