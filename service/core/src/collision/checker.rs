@@ -51,6 +51,9 @@ pub enum CheckerError {
     System(#[from] crate::system::SystemError),
 }
 
+/// Inflations (m) the narrow phase tries to certify beyond the margin, largest first.
+const NARROW_LADDER: [f64; 3] = [0.04, 0.015, 0.005];
+
 /// Cells per tile side of the boundary-cell index.
 const TILE: usize = 8;
 
@@ -251,7 +254,19 @@ impl CollisionChecker {
         if c >= self.margin {
             return Some(c);
         }
-        self.narrow_free(q).then_some(self.margin)
+        // Near obstacles the distance field's bound is loose (the table's covering circles
+        // overshoot its sides). Certify the largest inflation of a short ladder that is free:
+        // the motion check steps by the certified clearance, so with a 1 mm margin a
+        // configuration 3 cm from a wall costs one step of ~2 cm instead of ten of 2 mm.
+        if !self.narrow_free(q, self.margin) {
+            return None;
+        }
+        let certified = NARROW_LADDER
+            .iter()
+            .copied()
+            .filter(|&inflation| inflation > self.margin && inflation > c)
+            .find(|&inflation| self.narrow_free(q, inflation));
+        Some(certified.unwrap_or(self.margin))
     }
 
     /// A lower bound on the distance between the (uninflated) footprint and any blocking
@@ -303,13 +318,12 @@ impl CollisionChecker {
     }
 
     /// The exact test of the inflated footprint against nearby boundary cells.
-    fn narrow_free(&self, q: &Configuration) -> bool {
+    fn narrow_free(&self, q: &Configuration, m: f64) -> bool {
         let s = &self.system;
         let (human, robot, table) = (q.human, q.robot(s), q.table_center(s));
         if self.center_blocked(human) || self.center_blocked(robot) || self.center_blocked(table) {
             return false;
         }
-        let m = self.margin;
         let disc_free = |c: Point2<f64>, r: f64| self.point_clearance(c) >= r || self.disc_clear_of_boundary(c, r);
         if !disc_free(human, s.human_radius + m) || !disc_free(robot, s.robot_radius + m) {
             return false;
@@ -317,7 +331,7 @@ impl CollisionChecker {
         let dir = q.heading();
         let table_known_free =
             self.table_circles.iter().all(|&(offset, r)| self.point_clearance(q.human + offset * dir) >= r + m);
-        table_known_free || self.table_clear_of_boundary(table, q.theta)
+        table_known_free || self.table_clear_of_boundary(table, q.theta, m)
     }
 
     /// Whether the closed disc misses every boundary cell (touching counts as a hit).
@@ -332,19 +346,21 @@ impl CollisionChecker {
     }
 
     /// Whether the inflated table box misses every boundary cell (parry's exact SAT).
-    fn table_clear_of_boundary(&self, center: Point2<f64>, theta: f64) -> bool {
+    fn table_clear_of_boundary(&self, center: Point2<f64>, theta: f64, inflation: f64) -> bool {
         let h = 0.5 * self.res;
         let cell = Cuboid::new(Vector2::new(h, h));
         let inv = UnitComplex::new(-theta);
-        let reach = self.table_half.norm() + h * std::f64::consts::SQRT_2;
+        let half = Vector2::new(0.5 * self.system.table_length + inflation, 0.5 * self.system.table_width + inflation);
+        let table = Cuboid::new(half);
+        let reach = half.norm() + h * std::f64::consts::SQRT_2;
         self.tiles.for_each_near(self, center, reach, |c| {
             let local = inv * (Vector2::new(c[0], c[1]) - center.coords);
             // Cheap rejection before SAT: outside the box's axis-aligned bounds in its frame.
-            if local.x.abs() > self.table_half.x + 2.0 * h || local.y.abs() > self.table_half.y + 2.0 * h {
+            if local.x.abs() > half.x + 2.0 * h || local.y.abs() > half.y + 2.0 * h {
                 return true;
             }
             let pos12 = Isometry2::from_parts(Translation2::from(local), inv);
-            !intersection_test_cuboid_cuboid(&pos12, &self.table_cuboid, &cell)
+            !intersection_test_cuboid_cuboid(&pos12, &table, &cell)
         })
     }
 }
