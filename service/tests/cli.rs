@@ -176,9 +176,12 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert!(!plans.is_empty());
     for plan in plans {
         assert!(plan["case"].is_u64() && plan["seed"].is_u64());
-        assert!(plan["planner"] == "rrt" || plan["planner"] == "guided");
+        assert!(["rrt", "guided", "sweep"].iter().any(|p| plan["planner"] == *p), "{}", plan["planner"]);
     }
-    assert!(std::fs::read_to_string(dir.path().join("fig2.svg")).unwrap().starts_with("<svg"));
+    // All three planners ran, and the figure shows the third curve.
+    assert!(plans.iter().any(|p| p["planner"] == "sweep"));
+    let fig = std::fs::read_to_string(dir.path().join("fig2.svg")).unwrap();
+    assert!(fig.starts_with("<svg") && fig.contains("sweep"));
     // Testing on a training building is refused.
     let out = tandem(&[
         "eval",
