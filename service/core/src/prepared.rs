@@ -57,6 +57,7 @@
 //! sweep planner refuses a preparation of another map instead of planning on stale masks.
 
 use crate::collision::{CollisionChecker, squared_distance_transform};
+use crate::map::floor_to_i64;
 use crate::system::SystemParams;
 use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
@@ -452,10 +453,8 @@ impl PreparedMap {
     /// The padded-grid cell containing `p` (as [`crate::map::Map::cell_of`] does, but in the
     /// padded grid, whose cell (1, 1) is the map's (0, 0)).
     pub fn cell_of(&self, p: Point2<f64>) -> (i64, i64) {
-        let fx = ((p.x - self.origin.x) / self.res).floor();
-        let fy = ((p.y - self.origin.y) / self.res).floor();
-        // Saturating casts; NaN becomes 0, which lies in the blocking ring.
-        (fx as i64, fy as i64)
+        // Saturating casts without a libm call; NaN becomes 0, which lies in the blocking ring.
+        (floor_to_i64((p.x - self.origin.x) / self.res), floor_to_i64((p.y - self.origin.y) / self.res))
     }
 
     /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it.
@@ -513,12 +512,21 @@ impl PreparedMap {
     fn lattice_distance(&self, x: Point2<f64>) -> (f64, f64) {
         let half = 0.5 * self.res;
         let (fx, fy) = ((x.x - self.origin.x) / half, (x.y - self.origin.y) / half);
-        let (i, j) = (fx.round(), fy.round());
-        if !(i >= 0.0 && j >= 0.0 && i < self.lattice_w as f64 && j < self.lattice_h as f64) {
+        // Nearest lattice point (no libm rounding: the default target lacks SSE4.1).
+        let (i, j) = (floor_to_i64(fx + 0.5), floor_to_i64(fy + 0.5));
+        if !(i >= 0 && j >= 0 && i < self.lattice_w as i64 && j < self.lattice_h as i64) {
             return (0.0, 0.0);
         }
         let d = self.dist.get(j as usize * self.lattice_w + i as usize).map_or(0.0, |&d| f64::from(d));
-        (d, (fx - i).hypot(fy - j) * half)
+        let (ex, ey) = (fx - i as f64, fy - j as f64);
+        (d, (ex * ex + ey * ey).sqrt() * half)
+    }
+
+    /// A lower bound (m) on the distance from `p` to the blocking set (the half-cell
+    /// transform's: within about res/(2√2) of the truth, sharper than the cell clearance).
+    pub fn point_clearance(&self, p: Point2<f64>) -> f64 {
+        let (d, e) = self.lattice_distance(p);
+        d - e - 1e-5
     }
 
     /// Query-time inner bound: a lower bound (m) on the clearance of the robot disc and the

@@ -143,6 +143,8 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
+    /// The path's pieces within one segment.
+    piece: Vec<Point2<f64>>,
     /// Band: parent bin of a state reached by an exact step, its clearance, and which.
     parent: Vec<[u8; BINS]>,
     clearance: Vec<[f32; BINS]>,
@@ -211,6 +213,7 @@ impl<'a> Sweep<'a> {
             stays: Vec::new(),
             reach: Vec::new(),
             bins: Vec::new(),
+            piece: Vec::new(),
             parent: Vec::new(),
             clearance: Vec::new(),
             exact: Vec::new(),
@@ -268,13 +271,16 @@ impl<'a> Sweep<'a> {
         let band = self.prepared().band_checker();
         let p0 = path.start();
         work.checks += 1;
-        let human0 = band.exact_disc_clearance(p0, system.human_radius);
-        if human0 < 0.0 {
+        // The distance field's bound first, the exact disc test only near obstacles.
+        let human0 = self.prepared().point_clearance(p0) - system.human_radius;
+        if human0 < self.prepared().safety_margin() && band.exact_disc_clearance(p0, system.human_radius) < 0.0 {
             return PlanOutcome::StartInCollision;
         }
         let q0 = Configuration::new(p0, deviation.theta0());
         let (cx, cy) = self.prepared().cell_of(p0);
-        if !has(self.prepared().masks(cx, cy).0.free, lv.b0) {
+        let certified = has(self.prepared().masks(cx, cy).0.free, lv.b0)
+            || self.prepared().inner_clearance(p0, 0.0, lv.b0, true) > 0.0;
+        if !certified {
             work.checks += 1;
             if !self.prepared().band_checker().exact_parts_free(&q0) {
                 return PlanOutcome::StartInCollision;
@@ -372,6 +378,7 @@ impl<'a> Sweep<'a> {
         };
         let band = prepared.band_checker();
         let r_h = self.checker.system().human_radius;
+        let margin = prepared.safety_margin();
         let vertex_s = path.vertex_s();
         let vertices = path.points();
         self.points.clear();
@@ -381,7 +388,7 @@ impl<'a> Sweep<'a> {
         work.human_clearance = f64::INFINITY;
         let res = prepared.resolution();
         let mut v = 1usize; // first vertex not yet passed
-        let mut piece: Vec<Point2<f64>> = Vec::with_capacity(4);
+        let mut piece = std::mem::take(&mut self.piece);
         for i in 0..lv.n {
             let (s0, s1) = (lv.s(i), lv.s(i + 1));
             piece.clear();
@@ -394,6 +401,14 @@ impl<'a> Sweep<'a> {
             }
             piece.push(self.points[i + 1]);
             for w in piece.windows(2) {
+                // The distance field's bound first (any point of a piece is within half its
+                // length of an end); the exact sweep only where that bound is below the margin.
+                let mid = Point2::from(0.5 * (w[0].coords + w[1].coords));
+                let lower = prepared.point_clearance(mid) - 0.5 * (w[1] - w[0]).norm() - r_h;
+                if lower >= margin {
+                    work.human_clearance = work.human_clearance.min(lower);
+                    continue;
+                }
                 work.checks += 1;
                 let c = band.exact_segment_disc_clearance(w[0], w[1], r_h);
                 if c < 0.0 {
@@ -427,6 +442,7 @@ impl<'a> Sweep<'a> {
             }
             self.seg.push(if any { acc } else { [[0; 4]; 3] });
         }
+        self.piece = piece;
         Ok(())
     }
 
@@ -446,7 +462,7 @@ impl<'a> Sweep<'a> {
             let mut mask = self.seg[i][plane];
             let mut stay = mask;
             if let Some(tau) = refined {
-                mask = or(mask, self.refined_bits(i, self.candidates(i, lv), tau, true));
+                mask = or(mask, self.refined_bits(i, andnot(self.candidates(i, lv), mask), tau, true));
                 if i > 0 {
                     stay = or(mask, self.refined_bits(i, andnot(self.reach[i], mask), tau, false));
                 }
@@ -537,9 +553,15 @@ impl<'a> Sweep<'a> {
             let swept = sweep_range(self.bins[i], self.bins[i + 1]);
             let covered = |plane: usize| and(swept, self.seg[i][plane]) == swept;
             let cache = if self.bins[i] == self.bins[i + 1] && i > 0 { &self.clb_stay } else { &self.clb };
+            // Per bin: its query-time bound where computed, else (certified by the cell
+            // masks) the pass's threshold; every bin of the pass's mask holds at least that.
             let refined = || {
-                let v = bits(swept).map(|b| cache.get(i).map_or(f64::NAN, |c| c[b])).fold(f64::INFINITY, f64::min);
-                if v.is_nan() || !refined { 0.0 } else { v.max(0.0) }
+                if !refined {
+                    return found;
+                }
+                bits(swept)
+                    .map(|b| cache.get(i).map_or(found, |c| if c[b].is_nan() { found } else { c[b].max(found) }))
+                    .fold(f64::INFINITY, f64::min)
             };
             let here = if covered(2) {
                 wide
@@ -628,8 +650,8 @@ impl<'a> Sweep<'a> {
             self.reach[0] = single(lv.b0);
             for i in 0..n {
                 self.clearance[i + 1] = [f32::NAN; BINS];
-                let refined = self.refined_bits(i, self.candidates(i, lv), 0.0, true);
-                let mask = or(self.seg[i][0], refined);
+                let tile = self.seg[i][0];
+                let mask = or(tile, self.refined_bits(i, andnot(self.candidates(i, lv), tile), 0.0, true));
                 let stay =
                     if i > 0 { or(mask, self.refined_bits(i, andnot(self.reach[i], mask), 0.0, false)) } else { mask };
                 self.masks[i] = mask;
