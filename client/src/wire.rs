@@ -938,7 +938,7 @@ mod tests {
         let err = DeviationEvent::try_from(&raw).unwrap_err();
         assert!(matches!(err, WireError::OutOfRange { .. }) && err.reason() == ErrorReason::OutOfRange, "{err}");
 
-        for code in [0, 5, 255] {
+        for code in [0, 6, 255] {
             let mut raw = good;
             raw.planner = code;
             assert_eq!(

@@ -4,6 +4,7 @@
 
 #![warn(missing_docs)]
 
+pub mod cspace;
 pub mod daemon;
 pub mod dataset;
 pub mod eval;

@@ -46,6 +46,9 @@ pub enum RenderError {
     /// The SVG could not be turned into a PNG.
     #[error("cannot rasterise picture: {0}")]
     Raster(String),
+    /// The plan cannot be drawn (its deviation or footprint is invalid).
+    #[error("cannot draw the plan: {0}")]
+    Plan(String),
     /// The output file's extension is neither `.png` nor `.svg`.
     #[error("unsupported picture format `{0}` (use .png or .svg)")]
     Format(String),
@@ -79,12 +82,16 @@ pub fn render_svg(plans: &[(&PlanRecord, &Map)], options: &RenderOptions) -> Res
 
 /// Writes the picture to `out`: `.svg` as is, `.png` rasterised.
 pub fn write_picture(plans: &[(&PlanRecord, &Map)], options: &RenderOptions, out: &Path) -> Result<(), RenderError> {
-    let svg = render_svg(plans, options)?;
+    write_svg(&render_svg(plans, options)?, out)
+}
+
+/// Writes an SVG picture to `out`: `.svg` as is, `.png` rasterised.
+pub fn write_svg(svg: &str, out: &Path) -> Result<(), RenderError> {
     let io = |source| RenderError::Io { path: out.display().to_string(), source };
     match out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("svg") => std::fs::write(out, svg).map_err(io),
         Some("png") => {
-            let png = rasterize(&svg)?;
+            let png = rasterize(svg)?;
             std::fs::write(out, png).map_err(io)
         }
         other => Err(RenderError::Format(other.unwrap_or("").to_string())),

@@ -94,6 +94,17 @@ fn assert_valid(map: &tandem_core::map::Map, case: &tandem_core::cases::SampledC
         .unwrap_or_else(|v| panic!("invalid plan {v:?} for {case:?}"));
 }
 
+/// An `infeasible` answer names its proof and how far the system gets.
+fn assert_proof_is_whole(plan: &BackupPlan) {
+    if plan.status == PlanStatus::Infeasible {
+        assert!(
+            matches!(plan.reason, Some(ErrorReason::StartBlocked | ErrorReason::PathBlocked | ErrorReason::NoPassage)),
+            "{plan:?}"
+        );
+        assert!(plan.reach_s.is_some_and(f64::is_finite), "{plan:?}");
+    }
+}
+
 #[test]
 fn a_client_gets_valid_plans_from_a_spawned_service() {
     let (map, checker) = checker();
@@ -103,7 +114,8 @@ fn a_client_gets_valid_plans_from_a_spawned_service() {
     let mut ok = 0;
     for case in &cases {
         let plan = plan_retrying(&mut client, || event(case, Duration::from_millis(500)));
-        assert!(matches!(plan.status, PlanStatus::Ok | PlanStatus::NoPlan), "{plan:?}");
+        assert!(matches!(plan.status, PlanStatus::Ok | PlanStatus::NoPlan | PlanStatus::Infeasible), "{plan:?}");
+        assert_proof_is_whole(&plan);
         if plan.is_usable() {
             ok += 1;
             assert_valid(&map, case, &plan);
@@ -266,7 +278,8 @@ fn killing_the_service_fires_every_monitor_once_and_a_restart_serves_the_same_cl
     let restarted = Service::start(&name, &[]);
     let feasible = &sample_cases(&map, &checker, 1, 8, &SamplingOptions::default()).unwrap()[0];
     let plan = plan_retrying(&mut client, || event(feasible, Duration::from_millis(500)));
-    assert!(matches!(plan.status, PlanStatus::Ok | PlanStatus::NoPlan));
+    assert!(matches!(plan.status, PlanStatus::Ok | PlanStatus::NoPlan | PlanStatus::Infeasible));
+    assert_proof_is_whole(&plan);
     drop(restarted);
 }
 
@@ -343,8 +356,13 @@ fn guided_requests_use_guidancenet_and_fall_back_without_a_model() {
             assert_eq!(plan.planner, Some(Planner::Guided));
             assert!(plan.stats.inference_ms > 0.0 && plan.stats.inference_ms <= plan.stats.time_ms);
             assert_valid(&map, case, &plan);
+        } else if plan.status == PlanStatus::Fallback {
+            // The guided planner found none in time; the sweep's plan answers.
+            assert_eq!(plan.planner, Some(Planner::Sweep), "{plan:?}");
+            assert_valid(&map, case, &plan);
         } else {
-            assert_eq!(plan.status, PlanStatus::NoPlan, "{plan:?}");
+            assert!(matches!(plan.status, PlanStatus::NoPlan | PlanStatus::Infeasible), "{plan:?}");
+            assert_proof_is_whole(&plan);
         }
     }
     assert!(ok > cases.len() / 2, "only {ok} of {} planned", cases.len());

@@ -178,11 +178,14 @@ fn a_start_within_a_centimetre_of_a_wall_is_planned_not_refused() {
     assert_valid(&map, &dev, &result, "start near a wall");
     assert_eq!(result.stats.below_margin, Some(true));
     assert!(result.stats.min_clearance.is_some_and(|c| c < 0.02));
-    // The 2 cm checker calls that start blocked: the margin is the sweep's preference only.
+    // The 2 cm checker calls that start blocked, but the margin is a preference for plain RRT
+    // too: it plans with the 1 mm checker and says so.
     let checker = checker(&map);
     let rrt = AnyPlanner::new(&checker, &PlannerConfig::default_for(tandem_core::Planner::Rrt), None)
-        .solve(&dev, &Search::iterations(1000));
-    assert_eq!(rrt.outcome, PlanOutcome::StartInCollision);
+        .solve(&dev, &Search::iterations(5000));
+    assert_eq!(rrt.status(), PlanStatus::Ok, "{rrt:?}");
+    assert_eq!(rrt.stats.below_margin, Some(true));
+    assert_valid(&map, &dev, &rrt, "plain RRT, start near a wall");
 }
 
 #[test]

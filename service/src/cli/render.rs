@@ -4,7 +4,8 @@ use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tandem::render::{RenderOptions, write_picture};
+use tandem::cspace::cspace_svg;
+use tandem::render::{RenderOptions, write_picture, write_svg};
 use tandem_core::map::Map;
 use tandem_core::record::{MapRef, PlansFile};
 
@@ -23,6 +24,13 @@ pub struct RenderArgs {
     /// Map to draw on, overriding each plan's `map`.
     #[arg(long)]
     map: Option<PathBuf>,
+    /// Draw the sweep's s–θ picture of the first chosen plan instead: the free orientations
+    /// F(s), the reachable set and the plan.
+    #[arg(long)]
+    cspace: bool,
+    /// Safety margin for `--cspace` (m): the masks' margin plane.
+    #[arg(long, default_value_t = tandem_core::collision::CheckerOptions::default().safety_margin)]
+    margin: f64,
 }
 
 pub fn run(args: RenderArgs) -> Result<ExitCode> {
@@ -56,6 +64,12 @@ pub fn run(args: RenderArgs) -> Result<ExitCode> {
         }
     }
     let pairs: Vec<_> = chosen.iter().zip(&refs).map(|(r, m)| (*r, &maps[&m.label()])).collect();
+    if args.cspace {
+        let (record, map) = pairs[0];
+        write_svg(&cspace_svg(record, map, args.margin)?, &args.out)?;
+        eprintln!("wrote {}", args.out.display());
+        return Ok(ExitCode::SUCCESS);
+    }
     let options = RenderOptions { columns: if pairs.len() == 1 { 1 } else { 3 }, ..Default::default() };
     write_picture(&pairs, &options, &args.out)?;
     eprintln!("wrote {}", args.out.display());

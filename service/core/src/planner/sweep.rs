@@ -151,6 +151,17 @@ pub struct Sweep<'a> {
     exact: Vec<BinMask>,
 }
 
+/// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OuterLevel {
+    /// Arc length of the level (m).
+    pub s: f64,
+    /// The masks of the cell the human stands in there: F(s) at the cells' resolution.
+    pub cell: crate::prepared::CellMasks,
+    /// The outer reachable set after this level (empty: the proof of no passage).
+    pub reach: BinMask,
+}
+
 /// The inner levels of one deviation.
 #[derive(Debug, Clone, Copy)]
 struct Levels {
@@ -218,6 +229,14 @@ impl<'a> Sweep<'a> {
             clearance: Vec::new(),
             exact: Vec::new(),
         }
+    }
+
+    /// The outer propagation of `deviation` level by level (the one [`Sweep::solve`] uses for
+    /// its proofs, with the query-time refinement): what `tandem render --cspace` draws.
+    pub fn outer_trace(&self, deviation: &Deviation) -> Vec<OuterLevel> {
+        let mut trace = Vec::new();
+        self.outer(deviation, self.checker.system().max_turn_rate, true, Some(&mut trace));
+        trace
     }
 
     /// The preparation it plans on.
@@ -311,7 +330,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let (outer_iterations, proven) = self.outer(deviation, k, false);
+        let (outer_iterations, proven) = self.outer(deviation, k, false, None);
         work.iterations += outer_iterations;
         if proven {
             self.counters.no_passage += 1;
@@ -337,7 +356,7 @@ impl<'a> Sweep<'a> {
                 reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
             }
         }
-        let (outer_iterations, proven) = self.outer(deviation, k, true);
+        let (outer_iterations, proven) = self.outer(deviation, k, true, None);
         work.iterations += outer_iterations;
         if proven {
             self.counters.no_passage += 1;
@@ -578,7 +597,13 @@ impl<'a> Sweep<'a> {
     /// The outer propagation; returns its levels and whether it proved infeasibility.
     /// With `refined`, bins are also removed where the query-time test at the exact human
     /// position proves them blocked.
-    fn outer(&self, deviation: &Deviation, k: f64, refined: bool) -> (u64, bool) {
+    fn outer(
+        &self,
+        deviation: &Deviation,
+        k: f64,
+        refined: bool,
+        mut trace: Option<&mut Vec<OuterLevel>>,
+    ) -> (u64, bool) {
         let path = deviation.path();
         let length = path.length();
         let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
@@ -590,7 +615,11 @@ impl<'a> Sweep<'a> {
         let prepared = self.prepared();
         let (b0, _) = bin_of(deviation.theta0());
         let (cx, cy) = prepared.cell_of(path.start());
-        let mut r = and(single(b0), prepared.masks(cx, cy).0.maybe_free);
+        let masks = prepared.masks(cx, cy).0;
+        let mut r = and(single(b0), masks.maybe_free);
+        if let Some(t) = trace.as_deref_mut() {
+            t.push(OuterLevel { s: 0.0, cell: *masks, reach: r });
+        }
         if is_empty(r) {
             // The exact start check passed: the masks must agree. Claim nothing if not.
             return (0, false);
@@ -599,13 +628,17 @@ impl<'a> Sweep<'a> {
             let s = if i == n { length } else { i as f64 * ds };
             let p = path.point_at(s);
             let (cx, cy) = prepared.cell_of(p);
-            r = and(grow1(r), prepared.masks(cx, cy).0.maybe_free);
+            let masks = prepared.masks(cx, cy).0;
+            r = and(grow1(r), masks.maybe_free);
             if refined {
                 for b in bits(r) {
                     if prepared.certainly_blocked_at(p, b) {
                         r[b / 64] &= !(1 << (b % 64));
                     }
                 }
+            }
+            if let Some(t) = trace.as_deref_mut() {
+                t.push(OuterLevel { s, cell: *masks, reach: r });
             }
             if is_empty(r) {
                 return (i as u64, true);
