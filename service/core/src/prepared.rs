@@ -597,6 +597,8 @@ impl PreparedMap {
                 continue;
             }
             let y = (ty * TILE + r) as i64;
+            // b is a bin, not just an index: it picks each circle's shift too.
+            #[allow(clippy::needless_range_loop)]
             for b in 0..BINS {
                 let blocked = self.row_word(&self.outer_robot, G_OUT_ROBOT, b, x0, y, false)
                     | self.row_word(&self.outer_table, G_OUT_TABLE, b, x0, y, false);
@@ -679,6 +681,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // i, j are the matrix's row and column
     fn transpose_is_a_transpose() {
         let mut a = [0u64; 64];
         for (i, w) in a.iter_mut().enumerate() {

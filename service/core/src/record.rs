@@ -42,6 +42,7 @@ pub struct PlanRecord {
     /// Index of the case in its cases file.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub case: Option<usize>,
+    /// The seed the planner ran with.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub seed: Option<u64>,
     /// End-to-end latency seen by a client (`tandem load`).
@@ -118,12 +119,22 @@ impl PlanRecord {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum PlansFile {
-    Cases { cases: Vec<PlanRecord> },
-    Plans { plans: Vec<PlanRecord> },
+    /// `{"cases": [...]}`, as `tandem plan` writes.
+    Cases {
+        /// The records.
+        cases: Vec<PlanRecord>,
+    },
+    /// `{"plans": [...]}`, as `tandem load` and `tandem eval` write.
+    Plans {
+        /// The records.
+        plans: Vec<PlanRecord>,
+    },
+    /// A bare JSON list.
     List(Vec<PlanRecord>),
 }
 
 impl PlansFile {
+    /// The records, whichever shape held them.
     pub fn into_records(self) -> Vec<PlanRecord> {
         match self {
             PlansFile::Cases { cases: plans } | PlansFile::Plans { plans } | PlansFile::List(plans) => plans,
@@ -134,9 +145,11 @@ impl PlansFile {
 /// Where a map came from, so that plans can name it and readers can load it again.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MapRef {
+    /// A ROS map YAML file.
     File(PathBuf),
     /// A built-in floor plan: [`map::generate::generate`] with default options and this seed.
     Generated {
+        /// The generator's seed.
         seed: u64,
     },
 }
@@ -144,15 +157,19 @@ pub enum MapRef {
 /// A map reference that cannot be resolved.
 #[derive(Debug, thiserror::Error)]
 pub enum MapRefError {
+    /// The map file could not be read.
     #[error(transparent)]
     Map(#[from] map::ros::MapError),
+    /// The generated map could not be built.
     #[error("cannot generate floor plan: {0}")]
     Generate(#[from] map::GridError),
+    /// The reference does not parse.
     #[error("bad map reference `{0}`: expected a YAML path or `generated:seed=N`")]
     Bad(String),
 }
 
 impl MapRef {
+    /// Parses a path or `generated:seed=N`.
     pub fn parse(s: &str) -> Result<Self, MapRefError> {
         match s.strip_prefix("generated:") {
             Some(rest) => rest
@@ -164,6 +181,7 @@ impl MapRef {
         }
     }
 
+    /// How plan JSON names the map.
     pub fn label(&self) -> String {
         match self {
             MapRef::File(p) => p.display().to_string(),
@@ -171,6 +189,7 @@ impl MapRef {
         }
     }
 
+    /// Loads or generates the map.
     pub fn load(&self) -> Result<Map, MapRefError> {
         match self {
             MapRef::File(p) => Ok(map::ros::load(p)?),
@@ -206,12 +225,16 @@ impl MapRef {
 /// malformed case becomes one `bad_request` plan, not a failed file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CasesFile {
+    /// The map the cases were drawn on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<String>,
+    /// The footprint they were drawn for.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub system: Option<SystemParams>,
+    /// The seed the planner ran with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// The cases, checked one by one when read.
     pub cases: Vec<serde_json::Value>,
 }
 

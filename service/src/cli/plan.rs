@@ -149,8 +149,12 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
     };
     let predictor = predictor(model, &map);
     let prepared = prepare(&checker, &job);
-    let mut planner =
-        AnyPlanner::with_prepared(&checker, &job.config, predictor.as_ref().map(|p| p as &dyn Predictor), prepared.as_ref())?;
+    let mut planner = AnyPlanner::with_prepared(
+        &checker,
+        &job.config,
+        predictor.as_ref().map(|p| p as &dyn Predictor),
+        prepared.as_ref(),
+    )?;
     let record = plan_record(&mut planner, &job, &map_ref, &system, theta0, human_path, job.seed);
     write_json(&record, args.out.as_deref())?;
     Ok(ExitCode::SUCCESS)

@@ -42,8 +42,10 @@ impl Default for CheckerOptions {
 /// Bad checker settings.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CheckerError {
+    /// The margin is not a finite number > 0 (the motion check steps by it).
     #[error("safety_margin must be finite and > 0 (got {0})")]
     BadMargin(f64),
+    /// A footprint parameter is invalid.
     #[error(transparent)]
     System(#[from] crate::system::SystemError),
 }
@@ -147,8 +149,7 @@ impl CollisionChecker {
         }
         let mut c = self.clone();
         c.margin = margin;
-        c.table_half =
-            Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
+        c.table_half = Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
         c.table_cuboid = Cuboid::new(c.table_half);
         Ok(c)
     }
@@ -228,10 +229,11 @@ impl CollisionChecker {
         best - r
     }
 
-
+    /// The footprint it checks.
     pub fn system(&self) -> &SystemParams {
         &self.system
     }
+    /// The margin every part is inflated by (m).
     pub fn safety_margin(&self) -> f64 {
         self.margin
     }

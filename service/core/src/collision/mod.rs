@@ -7,7 +7,7 @@ mod checker;
 mod distance;
 mod motion;
 
-pub use checker::{CheckerError, CheckerOptions, CollisionChecker};
 pub(crate) use checker::Fnv;
+pub use checker::{CheckerError, CheckerOptions, CollisionChecker};
 pub use distance::squared_distance_transform;
 pub use motion::{MotionChecker, State};
