@@ -389,6 +389,7 @@ impl<'a> Sweep<'a> {
         let res = prepared.resolution();
         let mut v = 1usize; // first vertex not yet passed
         let mut piece = std::mem::take(&mut self.piece);
+        let mut prev_box = None;
         for i in 0..lv.n {
             let (s0, s1) = (lv.s(i), lv.s(i + 1));
             piece.clear();
@@ -426,6 +427,14 @@ impl<'a> Sweep<'a> {
             let eps = 1e-9 * res.max(1.0);
             let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
             let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
+            // Consecutive segments often touch the same cells: reuse their AND.
+            if prev_box == Some((x0, y0, x1, y1)) {
+                if let Some(&last) = self.seg.last() {
+                    self.seg.push(last);
+                    continue;
+                }
+            }
+            prev_box = Some((x0, y0, x1, y1));
             let mut acc = [[u64::MAX; 4]; 3];
             let mut any = false;
             for iy in y0..=y1 {
