@@ -447,11 +447,11 @@ impl<'a> Sweep<'a> {
             let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
             let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
             // Consecutive segments often touch the same cells: reuse their AND.
-            if prev_box == Some((x0, y0, x1, y1)) {
-                if let Some(&last) = self.seg.last() {
-                    self.seg.push(last);
-                    continue;
-                }
+            if prev_box == Some((x0, y0, x1, y1))
+                && let Some(&last) = self.seg.last()
+            {
+                self.seg.push(last);
+                continue;
             }
             prev_box = Some((x0, y0, x1, y1));
             let mut acc = [[u64::MAX; 4]; 3];
