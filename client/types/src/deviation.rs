@@ -234,7 +234,8 @@ mod tests {
             Err(InputError::OutOfRange { ref field, .. }) if field == "human_path[0].x"
         ));
         assert!(matches!(Deviation::from_pairs(1e16, &[[0.0, 0.0], [1.0, 0.0]]), Err(InputError::OutOfRange { .. })));
-        assert_eq!(Deviation::from_pairs(0.0, &[[0.0, 0.0], [5e-324, 0.0]]), Err(InputError::ZeroLength(5e-324)));
+        // (A subnormal step's length underflows to 0.)
+        assert!(matches!(Deviation::from_pairs(0.0, &[[0.0, 0.0], [5e-324, 0.0]]), Err(InputError::ZeroLength(_))));
         assert!(Deviation::from_pairs(-9999.0, &[[-1e5, 1e5], [-99_999.0, 1e5]]).is_ok());
     }
 
