@@ -368,7 +368,7 @@ fn write_plot(svg: &str, path: &Path) -> Result<()> {
 
 /// Per-length summary on stderr.
 fn print_map(o: &MapOutcome, budget_ms: f64) {
-    eprintln!("{}: {} deviations, {} feasible (lattice)", o.label, o.cases, o.feasible);
+    eprintln!("{}: {} deviations, {} not proven infeasible by the sweep", o.label, o.cases, o.feasible);
     if let Some(e) = AngularError::of(&o.predictions) {
         let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);
         eprintln!(
