@@ -239,3 +239,14 @@ fn the_sweep_is_deterministic_and_reachable_by_name() {
         assert_eq!(x.planner, tandem_core::Planner::Sweep);
     }
 }
+
+/// Regression: a path of ~440 m (64 points back and forth, all within the room) once sized the
+/// sweep's per-level buffers by its length — hundreds of MB for one request. It is refused as
+/// too large for the sweep (the service's RRT takes it), with nothing allocated for it.
+#[test]
+fn a_path_hundreds_of_metres_long_is_too_large_for_the_sweep_not_a_memory_hog() {
+    let map = room_with_wall();
+    let path: Vec<[f64; 2]> = (0..64).map(|i| [if i % 2 == 0 { 1.0 } else { 8.0 }, 5.0]).collect();
+    let (result, _) = sweep_outcome(&map, std::f64::consts::FRAC_PI_2, &path);
+    assert_eq!(result.outcome, PlanOutcome::NoPlan { reason: tandem_core::planner::NoPlanReason::TooLarge });
+}

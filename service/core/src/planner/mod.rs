@@ -96,7 +96,7 @@ pub enum NoPlanReason {
     IterationBudget,
     /// The lattice search exhausted every reachable state.
     Exhausted,
-    /// The lattice would exceed its node limit.
+    /// The lattice would exceed its node limit, or the sweep its level limit.
     TooLarge,
     /// The start or the human's path is free under the exact rule but closer to an obstacle
     /// than [`EXACT_MARGIN`]: too close to plan a certified motion from.
@@ -113,7 +113,7 @@ impl NoPlanReason {
             NoPlanReason::TimeBudget => "time budget exhausted",
             NoPlanReason::IterationBudget => "iteration budget exhausted",
             NoPlanReason::Exhausted => "no backup path exists at the lattice's resolution",
-            NoPlanReason::TooLarge => "the lattice would exceed its node limit",
+            NoPlanReason::TooLarge => "the search would exceed its size limit (the path is too long for it)",
             NoPlanReason::WithinExactMargin => "the start or the human's path is within 1 mm of an obstacle",
             NoPlanReason::Undecided => "no plan found at the sweep's resolution, and none proven impossible",
         }

@@ -183,8 +183,11 @@ impl Levels {
     }
 }
 
-/// Most inner levels a deviation may have (a path of ~6 km at the default turn rate).
-const MAX_LEVELS: usize = 200_000;
+/// Most inner levels a deviation may have. Each level holds ~6 KB of buffers (clearance caches, band parents), and the buffers keep
+/// their capacity: 4096 levels (a path of ~128 m at the default turn rate) bound them to
+/// ~25 MB, so that no request can make a worker allocate gigabytes. Longer paths get
+/// `no_plan` (too large) and the service's RRT.
+const MAX_LEVELS: usize = 4096;
 
 impl<'a> Sweep<'a> {
     /// A sweep on `checker` with the masks of `prepared`.
