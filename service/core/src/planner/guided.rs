@@ -4,7 +4,7 @@
 //! a wrong one only costs time — every edge is still checked, so plans stay valid.
 
 use super::rrt::{Rrt, RrtOptions, Sampler, UniformSampler};
-use super::{PlanResult, Search, Timing, elapsed_ms};
+use super::{FallbackReason, PlanResult, Search, Timing, elapsed_ms};
 use crate::collision::{CollisionChecker, State};
 use crate::deviation::Deviation;
 use rand::Rng;
@@ -118,27 +118,6 @@ pub trait Predictor: Sync {
     /// # Errors
     /// A sentence on why no prediction could be made; the guided planner then falls back.
     fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String>;
-}
-
-/// Why a request was answered by another planner than the one that should have: the plan
-/// goes out as `fallback`.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum FallbackReason {
-    /// The sweep could not decide (the band) and plain RRT found the plan.
-    #[error("the sweep could not decide within its resolution; plain RRT found the plan")]
-    SweepUndecided,
-    /// The requested planner found no plan in time; the sweep's plan answers.
-    #[error("{0} found no plan in time; the sweep's plan answers")]
-    NotFoundInTime(tandem_types::Planner),
-    /// No model is loaded.
-    #[error("no guidance model loaded")]
-    NoModel,
-    /// The predictor failed.
-    #[error("the prediction failed: {0}")]
-    PredictionFailed(String),
-    /// The prediction does not fit the deviation.
-    #[error("the prediction is unusable: {0}")]
-    BadPrediction(#[from] GuidanceError),
 }
 
 /// Guided RRT: asks its predictor for θ̂, then grows plain RRT's tree with the guided

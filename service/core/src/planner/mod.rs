@@ -11,7 +11,7 @@ pub mod lattice;
 pub mod rrt;
 pub mod sweep;
 
-pub use guided::{FallbackReason, Guided, GuidedOptions, Predictor};
+pub use guided::{Guided, GuidedOptions, Predictor};
 pub use lattice::{Lattice, LatticeOptions};
 pub use rrt::{Rrt, RrtOptions};
 pub use sweep::{OuterLevel, Sweep, SweepError, SweepOptions};
@@ -191,6 +191,27 @@ impl PlanResult {
             PlanOutcome::Found(_) | PlanOutcome::NoPlan { .. } => None,
         }
     }
+}
+
+/// Why a request was answered by another planner than the one that should have: the plan
+/// goes out as `fallback`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FallbackReason {
+    /// The sweep could not decide (the band) and plain RRT found the plan.
+    #[error("the sweep could not decide within its resolution; plain RRT found the plan")]
+    SweepUndecided,
+    /// The requested planner found no plan in time; the sweep's plan answers.
+    #[error("{0} found no plan in time; the sweep's plan answers")]
+    NotFoundInTime(tandem_types::Planner),
+    /// No model is loaded.
+    #[error("no guidance model loaded")]
+    NoModel,
+    /// The predictor failed.
+    #[error("the prediction failed: {0}")]
+    PredictionFailed(String),
+    /// The prediction does not fit the deviation.
+    #[error("the prediction is unusable: {0}")]
+    BadPrediction(#[from] guided::GuidanceError),
 }
 
 /// Which planner to build, with its options: one enum instead of parallel option structs.
