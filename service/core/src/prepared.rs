@@ -82,16 +82,42 @@ const TABLE_INSCRIBED: usize = 5;
 pub type BinMask = [u64; 4];
 
 /// The masks of one cell. See the module docs for what each bit certifies.
+///
+/// Two cache lines, in the order the sweep reads them: a plan certified on the wide plane
+/// (the common case) reads only the first line of every cell it passes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[repr(C, align(64))]
 pub struct CellMasks {
-    /// Outer: a cleared bit is certainly blocked (exact model).
-    pub maybe_free: BinMask,
-    /// Inner: robot and table certainly clear (distance ≥ 0).
-    pub free: BinMask,
-    /// Inner: certainly at least the safety margin clear.
-    pub free_margin: BinMask,
     /// Inner: certainly at least the wide clearance clear.
     pub free_wide: BinMask,
+    /// Inner: certainly at least the safety margin clear.
+    pub free_margin: BinMask,
+    /// Inner: robot and table certainly clear (distance ≥ 0).
+    pub free: BinMask,
+    /// Outer: a cleared bit is certainly blocked (exact model).
+    pub maybe_free: BinMask,
+}
+
+impl CellMasks {
+    /// Inner plane `plane`: 0 free, 1 margin, 2 wide.
+    pub fn inner(&self, plane: usize) -> &BinMask {
+        match plane {
+            2 => &self.free_wide,
+            1 => &self.free_margin,
+            _ => &self.free,
+        }
+    }
+}
+
+/// Where one cell's masks are held: read them with [`PreparedMap::entry`]. Small, so that a
+/// planner can list every cell of a path first and read the masks plane by plane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellRef {
+    /// Tile number; `u32::MAX`: outside the map or a tile where the human is blocked.
+    tile: u32,
+    entry: u16,
+    /// The human is blocked everywhere in the cell.
+    pub human_blocked: bool,
 }
 
 /// Settings of a preparation (part of its key).
@@ -476,6 +502,37 @@ impl PreparedMap {
                 (entry, tile.human_blocked[ly] >> lx & 1 == 1)
             }
         }
+    }
+
+    /// Where the masks of padded cell (ix, iy) are held (builds its tile if needed).
+    pub fn cell_ref(&self, ix: i64, iy: i64) -> CellRef {
+        const OUTSIDE: CellRef = CellRef { tile: u32::MAX, entry: 0, human_blocked: true };
+        if ix < 0 || iy < 0 || ix >= self.width as i64 || iy >= self.height as i64 {
+            return OUTSIDE;
+        }
+        let (ix, iy) = (ix as usize, iy as usize);
+        let t = (iy / TILE) * self.tiles_x + ix / TILE;
+        let Some(slot) = self.tiles.get(t) else { return OUTSIDE };
+        match slot.get_or_init(|| self.build_tile(ix / TILE, iy / TILE)) {
+            None => OUTSIDE,
+            Some(tile) => {
+                let (lx, ly) = (ix % TILE, iy % TILE);
+                let entry = tile.index[ly * TILE + lx];
+                CellRef { tile: t as u32, entry, human_blocked: tile.human_blocked[ly] >> lx & 1 == 1 }
+            }
+        }
+    }
+
+    /// The masks a [`CellRef`] of this preparation points to (empty for one outside).
+    pub fn entry(&self, cell: CellRef) -> &CellMasks {
+        static EMPTY: CellMasks =
+            CellMasks { maybe_free: [0; 4], free: [0; 4], free_margin: [0; 4], free_wide: [0; 4] };
+        self.tiles
+            .get(cell.tile as usize)
+            .and_then(|slot| slot.get())
+            .and_then(|tile| tile.as_ref())
+            .and_then(|tile| tile.entries.get(usize::from(cell.entry)))
+            .unwrap_or(&EMPTY)
     }
 
     /// Builds every tile now, on up to two threads (the service calls this at start so that

@@ -49,7 +49,7 @@ use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::plan::Plan;
-use crate::prepared::{BIN_WIDTH, BINS, BinMask, PreparedMap, bin_center, bin_of};
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellRef, PreparedMap, bin_center, bin_of};
 use crate::system::Configuration;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
@@ -143,8 +143,13 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
-    /// The path's pieces within one segment.
-    piece: Vec<Point2<f64>>,
+    /// Per inner segment: its box of cells and where its cells start in `cells`.
+    boxes: Vec<SegmentBox>,
+    /// The cells of every segment's box, in order, and their masks once read.
+    cells: Vec<(i64, i64)>,
+    entries: Vec<CellRef>,
+    /// Which inner planes of `seg` this solve has read.
+    planes_read: [bool; 3],
     /// Band: parent bin of a state reached by an exact step, its clearance, and which.
     parent: Vec<[u8; BINS]>,
     clearance: Vec<[f32; BINS]>,
@@ -227,9 +232,12 @@ impl<'a> Sweep<'a> {
             stays: Vec::new(),
             reach: Vec::new(),
             bins: Vec::new(),
-            piece: Vec::new(),
-            parent: Vec::new(),
+            boxes: Vec::new(),
+            cells: Vec::new(),
+            entries: Vec::new(),
+            planes_read: [false; 3],
             clearance: Vec::new(),
+            parent: Vec::new(),
             exact: Vec::new(),
         }
     }
@@ -322,6 +330,8 @@ impl<'a> Sweep<'a> {
             work.iterations += reached as u64;
             if reached == lv.n {
                 self.extract(&lv);
+                // (A plan on the wide plane is wide clear throughout; else the clearance
+                // reads the narrower planes, all read by the passes before this one.)
                 let robot = self.certified_clearance(&lv, threshold, margin, wide, false);
                 work.min_clearance = robot.min(work.human_clearance);
                 self.counters.certified += 1;
@@ -392,89 +402,101 @@ impl<'a> Sweep<'a> {
 
     /// Checks the human's disc along every piece of the path exactly, and ANDs each inner
     /// segment's cell masks. Err: the arc length where the human's disc is blocked.
+    ///
+    /// Memory, not arithmetic, is what this costs (a 6 m path touches ~150 cells of a
+    /// 60 MB preparation and reads the distance field): so the cells are first listed, then
+    /// read in one tight loop (independent loads overlap), then ANDed; and one distance
+    /// lookup clears the human for as far along the path as it proves the wide clearance.
     fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
-        let path = deviation.path();
         let prepared = match &self.prepared {
             Prepared::Borrowed(p) => *p,
             Prepared::Shared(p) => &**p,
         };
-        let band = prepared.band_checker();
-        let r_h = self.checker.system().human_radius;
-        let margin = prepared.safety_margin();
-        let vertex_s = path.vertex_s();
-        let vertices = path.points();
+        let path = deviation.path();
         self.points.clear();
         self.points.extend((0..=lv.n).map(|i| path.point_at(lv.s(i))));
-        self.seg.clear();
-        self.geo.clear();
-        work.human_clearance = f64::INFINITY;
+        human_along_path(prepared, path, lv, &self.points, self.checker.system().human_radius, work)?;
+
+        // Each segment's box of cells; a box equal to the previous one reuses its AND.
         let res = prepared.resolution();
+        let eps = 1e-9 * res.max(1.0);
+        self.boxes.clear();
+        self.cells.clear();
+        let vertex_s = path.vertex_s();
+        let vertices = path.points();
         let mut v = 1usize; // first vertex not yet passed
-        let mut piece = std::mem::take(&mut self.piece);
-        let mut prev_box = None;
         for i in 0..lv.n {
             let (s0, s1) = (lv.s(i), lv.s(i + 1));
-            piece.clear();
-            piece.push(self.points[i]);
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let (mut lo, mut hi) = (Point2::new(a.x.min(b.x), a.y.min(b.y)), Point2::new(a.x.max(b.x), a.y.max(b.y)));
             while v < vertex_s.len() && vertex_s[v] < s1 {
                 if vertex_s[v] > s0 {
-                    piece.push(vertices[v]);
+                    let p = vertices[v];
+                    lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                    hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
                 }
                 v += 1;
             }
-            piece.push(self.points[i + 1]);
-            for w in piece.windows(2) {
-                // The distance field's bound first (any point of a piece is within half its
-                // length of an end); the exact sweep only where that bound is below the margin.
-                let mid = Point2::from(0.5 * (w[0].coords + w[1].coords));
-                let lower = prepared.point_clearance(mid) - 0.5 * (w[1] - w[0]).norm() - r_h;
-                if lower >= margin {
-                    work.human_clearance = work.human_clearance.min(lower);
-                    continue;
-                }
-                work.checks += 1;
-                let c = band.exact_segment_disc_clearance(w[0], w[1], r_h);
-                if c < 0.0 {
-                    return Err(s0);
-                }
-                work.human_clearance = work.human_clearance.min(c);
-            }
-            let (mut lo, mut hi) = (piece[0], piece[0]);
-            for p in &piece {
-                lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-                hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-            }
-            let centre = Point2::from(0.5 * (lo.coords + hi.coords));
-            self.geo.push((centre, 0.5 * (hi - lo).norm()));
-            let eps = 1e-9 * res.max(1.0);
             let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
             let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
-            // Consecutive segments often touch the same cells: reuse their AND.
-            if prev_box == Some((x0, y0, x1, y1))
-                && let Some(&last) = self.seg.last()
-            {
-                self.seg.push(last);
-                continue;
-            }
-            prev_box = Some((x0, y0, x1, y1));
-            let mut acc = [[u64::MAX; 4]; 3];
-            let mut any = false;
-            for iy in y0..=y1 {
-                for ix in x0..=x1 {
-                    let (m, human_blocked) = prepared.masks(ix, iy);
-                    if human_blocked {
-                        continue;
+            let centre = Point2::from(0.5 * (lo.coords + hi.coords));
+            let radius = 0.5 * (hi - lo).norm();
+            let cells = (x0, y0, x1, y1);
+            let repeat = self.boxes.last().is_some_and(|last: &SegmentBox| last.cells == cells);
+            let first = self.cells.len();
+            if !repeat {
+                // At 5 cm cells a segment's box spans at most 2 × 2 cells; on a finer map
+                // more, but never more than MAX_BOX_CELLS² (such a segment certifies nothing).
+                for iy in y0..=y1.min(y0 + MAX_BOX_CELLS - 1) {
+                    for ix in x0..=x1.min(x0 + MAX_BOX_CELLS - 1) {
+                        self.cells.push((ix, iy));
                     }
-                    any = true;
-                    acc[0] = and(acc[0], m.free);
-                    acc[1] = and(acc[1], m.free_margin);
-                    acc[2] = and(acc[2], m.free_wide);
                 }
             }
-            self.seg.push(if any { acc } else { [[0; 4]; 3] });
+            self.boxes.push(SegmentBox { cells, centre, radius, first, repeat, complete: x1 - x0 < MAX_BOX_CELLS && y1 - y0 < MAX_BOX_CELLS });
         }
-        self.piece = piece;
+        // Where every listed cell's masks are (independent loads); the planes are read and
+        // ANDed only when a pass needs them (`plane`).
+        self.entries.clear();
+        self.entries.extend(self.cells.iter().map(|&(ix, iy)| prepared.cell_ref(ix, iy)));
+        self.geo.clear();
+        self.geo.extend(self.boxes.iter().map(|sb| (sb.centre, sb.radius)));
+        self.seg.clear();
+        self.seg.resize(lv.n, [[0; 4]; 3]);
+        self.planes_read = [false; 3];
         Ok(())
+    }
+
+    /// Inner plane `plane` (0 free, 1 margin, 2 wide) of every segment: the AND of its cells'
+    /// masks, into `seg[i][plane]` (read once per solve).
+    fn plane(&mut self, plane: usize) {
+        if self.planes_read[plane] {
+            return;
+        }
+        self.planes_read[plane] = true;
+        let prepared = match &self.prepared {
+            Prepared::Borrowed(p) => *p,
+            Prepared::Shared(p) => &**p,
+        };
+        for i in 0..self.boxes.len() {
+            let sb = self.boxes[i];
+            if sb.repeat && i > 0 {
+                self.seg[i][plane] = self.seg[i - 1][plane];
+                continue;
+            }
+            let end = self.boxes.get(i + 1).map_or(self.cells.len(), |next| next.first);
+            let mut acc = [u64::MAX; 4];
+            let mut any = false;
+            for cell in &self.entries[sb.first..end] {
+                if cell.human_blocked {
+                    continue;
+                }
+                any = true;
+                acc = and(acc, *prepared.entry(*cell).inner(plane));
+            }
+            // A clamped (huge) box certifies nothing.
+            self.seg[i][plane] = if any && sb.complete { acc } else { [0; 4] };
+        }
     }
 
     /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
@@ -482,6 +504,7 @@ impl<'a> Sweep<'a> {
     /// With `refined = Some(τ)`, a bin is also certified where the query-time bound at the
     /// segment's exact human positions exceeds τ.
     fn forward(&mut self, plane: usize, refined: Option<f64>, lv: &Levels) -> usize {
+        self.plane(plane);
         self.reach.clear();
         self.reach.resize(lv.n + 1, [0; 4]);
         self.masks.clear();
@@ -668,6 +691,7 @@ impl<'a> Sweep<'a> {
         search: &Search,
         work: &mut Work,
     ) -> Result<(), NoPlanReason> {
+        self.plane(0);
         // Not borrowed from `self`: the band mutates its buffers while it reads the map.
         let shared;
         let prepared: &PreparedMap = match &self.prepared {
@@ -825,6 +849,92 @@ impl<'a> Sweep<'a> {
         }
         Plan { waypoints }
     }
+}
+
+/// One inner segment's box of cells (padded-grid coordinates, inclusive).
+#[derive(Debug, Clone, Copy)]
+struct SegmentBox {
+    cells: (i64, i64, i64, i64),
+    /// Centre and radius of a disc holding the human's positions on the segment.
+    centre: Point2<f64>,
+    radius: f64,
+    /// Index of its first cell in `Sweep::cells`.
+    first: usize,
+    /// Same cells as the segment before (its cells are not listed again).
+    repeat: bool,
+    /// Every cell of the box is listed (false: the box was clamped).
+    complete: bool,
+}
+
+/// Most cells per side of one segment's box that the sweep reads.
+const MAX_BOX_CELLS: i64 = 8;
+
+/// The human's disc along every piece of the path, exactly under SPEC §4 where the distance
+/// field cannot clear it. One lookup at q with clearance c > wide clears the path for arc
+/// length c − wide on from q (distance is 1-Lipschitz and arc length bounds distance), and
+/// the plan's reported clearance never exceeds the wide clearance, so nothing is lost by not
+/// looking closer there. Err: the start of the level segment where the disc is blocked.
+fn human_along_path(
+    prepared: &PreparedMap,
+    path: &crate::deviation::HumanPath,
+    lv: &Levels,
+    points: &[Point2<f64>],
+    r_h: f64,
+    work: &mut Work,
+) -> Result<(), f64> {
+    let band = prepared.band_checker();
+    let margin = prepared.safety_margin();
+    let wide = prepared.options().wide_clearance.max(margin);
+    let vertex_s = path.vertex_s();
+    let vertices = path.points();
+    work.human_clearance = f64::INFINITY;
+    let mut cleared_to = f64::NEG_INFINITY; // arc length up to which the human is ≥ wide clear
+    let mut v = 1usize;
+    for i in 0..lv.n {
+        let (s0, s1) = (lv.s(i), lv.s(i + 1));
+        // The pieces of the path between the two levels: (start, its s), …, (end, s1).
+        let mut from = (points[i], s0);
+        loop {
+            let to = if v < vertex_s.len() && vertex_s[v] < s1 {
+                let vertex = (vertices[v], vertex_s[v]);
+                v += 1;
+                if vertex.1 <= s0 {
+                    continue;
+                }
+                vertex
+            } else {
+                (points[i + 1], s1)
+            };
+            if to.1 > cleared_to {
+                let mid = Point2::from(0.5 * (from.0.coords + to.0.coords));
+                let s_mid = 0.5 * (from.1 + to.1);
+                let c_mid = prepared.point_clearance(mid) - r_h;
+                let lower = c_mid - 0.5 * (to.0 - from.0).norm();
+                if c_mid > wide {
+                    cleared_to = cleared_to.max(s_mid + (c_mid - wide));
+                }
+                if to.1 <= cleared_to {
+                    work.human_clearance = work.human_clearance.min(wide);
+                } else if lower >= margin {
+                    work.human_clearance = work.human_clearance.min(lower);
+                } else {
+                    work.checks += 1;
+                    let c = band.exact_segment_disc_clearance(from.0, to.0, r_h);
+                    if c < 0.0 {
+                        return Err(s0);
+                    }
+                    work.human_clearance = work.human_clearance.min(c);
+                }
+            } else {
+                work.human_clearance = work.human_clearance.min(wide);
+            }
+            if to.1 >= s1 {
+                break;
+            }
+            from = to;
+        }
+    }
+    Ok(())
 }
 
 /// What one solve spent and learned.
