@@ -12,6 +12,7 @@
 //!   alike.
 //! - [`clock`]: [`MonoTime`], absolute `CLOCK_MONOTONIC` time shared by all processes on a
 //!   machine.
+//! - [`realtime`]: [`Scheduling`], `SCHED_FIFO` for the threads that must be on time under load.
 
 #![warn(missing_docs)]
 
@@ -19,6 +20,7 @@ pub mod client;
 pub mod clock;
 pub mod liveness;
 pub mod monitor;
+pub mod realtime;
 pub mod wire;
 
 pub use clock::MonoTime;
@@ -30,6 +32,7 @@ pub mod transport;
 
 pub use client::{Client, ClientBuilder, ClientError};
 pub use liveness::PlannerGone;
+pub use realtime::Scheduling;
 pub use monitor::{DeadlineMonitor, MonitorBuilder, MonitorError, PlanVerdict, StopReason};
 pub use transport::{
     HeartbeatPublisher, IncomingRequest, ServerEndpoint, ServerEndpointBuilder, ServerError, ServiceNames,

@@ -36,6 +36,7 @@ use crate::transport::{
     DEFAULT_HEARTBEAT_TIMEOUT, Ipc, ServiceNames, TransportError, cleanup_dead_nodes, create_node, event,
     event_service, listener, notifier, notify_listener, wait_events,
 };
+use crate::realtime::{MONITOR_PRIORITY, Scheduling, make_current_thread_realtime};
 use crate::wire::{BackupPlan, DeviationEvent, PlanStatus, RequestId};
 
 /// Why the stop action fired.
@@ -127,6 +128,7 @@ pub struct MonitorBuilder {
     on_alive: Option<AliveFn>,
     planner: Option<(String, Duration)>,
     thread_setup: Option<SetupFn>,
+    realtime: Option<u8>,
 }
 
 impl core::fmt::Debug for MonitorBuilder {
@@ -164,9 +166,19 @@ impl MonitorBuilder {
         self
     }
 
-    /// Runs `f` first thing on the deadline thread, e.g. to give it a real-time priority
-    /// (`SCHED_FIFO`) or pin it to a core; on a loaded machine that is what bounds the
-    /// firing jitter's tail (see the `roundtrip` example).
+    /// The deadline thread's `SCHED_FIFO` priority, or `None` for the normal scheduler.
+    /// Default [`MONITOR_PRIORITY`]: on a machine whose cores are all busy, real-time
+    /// scheduling is what keeps the firing within a millisecond of the deadline. Where the
+    /// system refuses it the monitor runs normally and logs a warning
+    /// ([`DeadlineMonitor::scheduling`] says which).
+    #[must_use]
+    pub fn realtime(mut self, priority: Option<u8>) -> Self {
+        self.realtime = priority;
+        self
+    }
+
+    /// Runs `f` first thing on the deadline thread (after its scheduling is set), e.g. to pin
+    /// it to a core.
     #[must_use]
     pub fn on_deadline_thread_start(mut self, f: impl FnOnce() + Send + 'static) -> Self {
         self.thread_setup = Some(Box::new(f));
@@ -197,16 +209,23 @@ impl MonitorBuilder {
         let thread_shared = Arc::clone(&shared);
         let stop_action = self.stop_action;
         let setup = self.thread_setup;
+        let realtime = self.realtime;
+        let (scheduled, scheduling) = mpsc::sync_channel(1);
         let deadline_thread = std::thread::Builder::new()
             .name("tandem-deadline-monitor".to_owned())
             .spawn(move || {
+                let _ = scheduled.send(realtime.map_or(Scheduling::Normal, make_current_thread_realtime));
                 if let Some(setup) = setup {
                     run_callback("thread setup", setup);
                 }
                 deadline_loop(&thread_shared, &stop_action);
             })
             .map_err(MonitorError::Spawn)?;
-        Ok(DeadlineMonitor { shared, deadline_thread: Some(deadline_thread), heartbeat })
+        let scheduling = scheduling.recv().unwrap_or(Scheduling::Normal);
+        if let Some(warning) = scheduling.warning() {
+            warn!("deadline monitor: {warning}");
+        }
+        Ok(DeadlineMonitor { shared, deadline_thread: Some(deadline_thread), heartbeat, scheduling })
     }
 }
 
@@ -319,6 +338,7 @@ pub struct DeadlineMonitor {
     shared: Arc<Shared>,
     deadline_thread: Option<JoinHandle<()>>,
     heartbeat: Option<HeartbeatWatcher>,
+    scheduling: Scheduling,
 }
 
 impl DeadlineMonitor {
@@ -339,7 +359,13 @@ impl DeadlineMonitor {
             on_alive: None,
             planner: None,
             thread_setup: None,
+            realtime: Some(MONITOR_PRIORITY),
         }
+    }
+
+    /// How the deadline thread is scheduled (real-time unless refused or not asked for).
+    pub fn scheduling(&self) -> &Scheduling {
+        &self.scheduling
     }
 
     /// Starts watching deviation `request_id`: unless a usable plan arrives first, the stop

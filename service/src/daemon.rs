@@ -59,6 +59,10 @@ pub struct DaemonOptions {
     pub default_planner: Planner,
     /// Iteration budget per request, besides the time budget.
     pub max_iterations: u64,
+    /// Run the planning threads under `SCHED_FIFO` at this priority, so that answers keep
+    /// their margin when every core is busy (a warning where the system refuses). Off by
+    /// default: a real-time planner on every core can starve the rest of the machine.
+    pub realtime: Option<u8>,
 }
 
 impl Default for DaemonOptions {
@@ -77,6 +81,7 @@ impl Default for DaemonOptions {
             // with a plan or a proof in microseconds; what it leaves undecided goes to plain RRT.
             default_planner: Planner::Sweep,
             max_iterations: DEFAULT_MAX_ITERATIONS,
+            realtime: None,
         }
     }
 }
@@ -141,8 +146,17 @@ pub fn serve(
                 std::thread::sleep(DEFAULT_HEARTBEAT_PERIOD);
             }
         });
-        for _ in 0..workers {
-            scope.spawn(|| {
+        for worker in 0..workers {
+            let (queue, answered, failed) = (&queue, &answered, &failed);
+            scope.spawn(move || {
+                if let Some(priority) = options.realtime {
+                    let scheduling = tandem_client::realtime::make_current_thread_realtime(priority);
+                    match scheduling.warning() {
+                        Some(warning) if worker == 0 => warn!("planning threads: {warning}"),
+                        Some(_) => {}
+                        None => debug!(worker, ?scheduling, "planning thread scheduled"),
+                    }
+                }
                 // Checked above: the preparation fits the checker.
                 let Ok(mut planners) = Planners::new(checker, prepared, predictor, options) else { return };
                 while let Some(request) = queue.pop() {

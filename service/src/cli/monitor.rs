@@ -4,16 +4,18 @@
 //! It watches the planner's heartbeat and reads deviations from stdin, one command a line:
 //! `watch ID MS` (a deviation whose deadline is MS ms from now) and `plan ID STATUS` (an
 //! answer arrived: ok, fallback, infeasible, no_plan, bad_request). It prints one JSON line per
-//! event on stdout — `stop` (exactly once per deviation without a valid plan by its deadline),
-//! `planner_dead`, `planner_alive` — and exits at the end of stdin.
+//! event on stdout — `started` (with the deadline thread's scheduling), `stop` (exactly once per
+//! deviation without a valid plan by its deadline), `planner_dead`, `planner_alive` — and exits
+//! at the end of stdin.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::io::{BufRead, Write};
 use std::process::ExitCode;
 use std::time::Duration;
+use tandem_client::realtime::MONITOR_PRIORITY;
 use tandem_client::{
-    BackupPlan, DeadlineMonitor, MonoTime, PlanStatus, PlanVerdict, PlannerGone, RequestId, StopReason,
+    BackupPlan, DeadlineMonitor, MonoTime, PlanStatus, PlanVerdict, PlannerGone, RequestId, Scheduling, StopReason,
 };
 
 #[derive(Debug, clap::Args)]
@@ -24,12 +26,22 @@ pub struct MonitorArgs {
     /// The planner counts as dead after this long without a heartbeat (ms).
     #[arg(long, default_value_t = 500)]
     heartbeat_timeout_ms: u64,
+    /// Run the deadline thread under the normal scheduler instead of SCHED_FIFO.
+    #[arg(long)]
+    no_realtime: bool,
 }
 
 /// One line of the monitor's output.
 #[derive(Debug, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 enum Event<'a> {
+    /// The monitor runs: how its deadline thread is scheduled, and a warning where
+    /// real-time scheduling was refused (firing may then be late under load).
+    Started {
+        #[serde(flatten)]
+        scheduling: &'a Scheduling,
+        warning: Option<String>,
+    },
     /// The robot must stop for deviation `id`.
     Stop {
         id: u64,
@@ -67,19 +79,21 @@ fn emit(event: &Event<'_>) {
 
 fn stop_event(reason: &StopReason) -> Event<'static> {
     let id = reason.request_id().0;
-    let detail = format!("{reason:?}");
     match reason {
         StopReason::DeadlineMissed { deadline, fired_at, .. } => {
-            let late_us = Some(fired_at.saturating_duration_since(*deadline).as_micros() as u64);
-            Event::Stop { id, reason: "deadline_missed", late_us, status: None, detail }
+            let late = fired_at.saturating_duration_since(*deadline).as_micros() as u64;
+            let detail = format!("no usable plan by the deadline; fired {late} µs after it");
+            Event::Stop { id, reason: "deadline_missed", late_us: Some(late), status: None, detail }
         }
         StopReason::NoValidPlan { status, .. } => {
+            let detail = format!("the answer was {status}: no plan to follow");
             Event::Stop { id, reason: "no_valid_plan", late_us: None, status: Some(*status), detail }
         }
         StopReason::RequestFailed { error, .. } => {
             Event::Stop { id, reason: "request_failed", late_us: None, status: None, detail: error.clone() }
         }
         StopReason::MonitorShutdown { .. } => {
+            let detail = "the monitor stopped while the deviation was in flight".to_owned();
             Event::Stop { id, reason: "monitor_shutdown", late_us: None, status: None, detail }
         }
     }
@@ -109,8 +123,10 @@ pub fn run(args: MonitorArgs) -> Result<ExitCode> {
         .watch_planner(args.service.clone(), Duration::from_millis(args.heartbeat_timeout_ms))
         .on_planner_dead(|why: PlannerGone| emit(&dead_event(why)))
         .on_planner_alive(|| emit(&Event::PlannerAlive))
+        .realtime((!args.no_realtime).then_some(MONITOR_PRIORITY))
         .start()
         .context("cannot start the deadline monitor")?;
+    emit(&Event::Started { scheduling: monitor.scheduling(), warning: monitor.scheduling().warning() });
 
     for line in std::io::stdin().lock().lines() {
         let line = line.context("cannot read stdin")?;

@@ -32,6 +32,11 @@ pub struct ServeArgs {
     /// Planning threads (default: one per core).
     #[arg(long)]
     workers: Option<usize>,
+    /// Plan under SCHED_FIFO (priority 70, below `tandem monitor`'s 80), so that answers keep
+    /// their margin when every core is busy. Give it fewer workers than cores (`--workers 1`
+    /// on two) so that the machine keeps a core for everything else.
+    #[arg(long)]
+    realtime: bool,
     /// GuidanceNet model directory (default: the shipped model).
     #[arg(long, conflicts_with = "no_model")]
     model: Option<PathBuf>,
@@ -61,6 +66,7 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         },
         workers: args.workers,
         default_planner: args.default_planner,
+        realtime: args.realtime.then_some(tandem_client::realtime::SERVICE_PRIORITY),
         ..Default::default()
     };
     if options.default_planner == Planner::Lattice {
