@@ -32,8 +32,8 @@ pub mod transport;
 
 pub use client::{Client, ClientBuilder, ClientError};
 pub use liveness::PlannerGone;
-pub use realtime::Scheduling;
 pub use monitor::{DeadlineMonitor, MonitorBuilder, MonitorError, PlanVerdict, StopReason};
+pub use realtime::Scheduling;
 pub use transport::{
     HeartbeatPublisher, IncomingRequest, ServerEndpoint, ServerEndpointBuilder, ServerError, ServiceNames,
     TransportError,

@@ -32,11 +32,11 @@ use tracing::{debug, error, info, warn};
 
 use crate::clock::MonoTime;
 use crate::liveness::{Liveness, PlannerGone};
+use crate::realtime::{MONITOR_PRIORITY, Scheduling, make_current_thread_realtime};
 use crate::transport::{
     DEFAULT_HEARTBEAT_TIMEOUT, Ipc, ServiceNames, TransportError, cleanup_dead_nodes, create_node, event,
     event_service, listener, notifier, notify_listener, wait_events,
 };
-use crate::realtime::{MONITOR_PRIORITY, Scheduling, make_current_thread_realtime};
 use crate::wire::{BackupPlan, DeviationEvent, PlanStatus, RequestId};
 
 /// Why the stop action fired.

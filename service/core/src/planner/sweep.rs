@@ -453,7 +453,14 @@ impl<'a> Sweep<'a> {
                     }
                 }
             }
-            self.boxes.push(SegmentBox { cells, centre, radius, first, repeat, complete: x1 - x0 < MAX_BOX_CELLS && y1 - y0 < MAX_BOX_CELLS });
+            self.boxes.push(SegmentBox {
+                cells,
+                centre,
+                radius,
+                first,
+                repeat,
+                complete: x1 - x0 < MAX_BOX_CELLS && y1 - y0 < MAX_BOX_CELLS,
+            });
         }
         // Where every listed cell's masks are (independent loads); the planes are read and
         // ANDed only when a pass needs them (`plane`).
