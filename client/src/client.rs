@@ -7,11 +7,12 @@ use iceoryx2::port::client::{Client as IoxClient, RequestSendError};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::request_response::RequestResponseOpenError;
+use iceoryx2::service::port_factory::client::ClientCreateError;
 use tracing::{debug, warn};
 
 use crate::clock::MonoTime;
 use crate::liveness::{Liveness, PlannerGone};
+use crate::services::open_plan_service;
 use crate::transport::{
     DEFAULT_HEARTBEAT_TIMEOUT, Ipc, MAX_IN_FLIGHT_PER_CLIENT, ServiceNames, TransportError, create_node, event,
     event_service, listener, notifier, notify, wait_events,
@@ -127,26 +128,24 @@ impl ClientBuilder {
         let names = ServiceNames::new(&self.service)?;
         // The robot owns its signals: the client installs no handler.
         let node = create_node("tandem-client", false)?;
-        let plan = match node
-            .service_builder(&names.plan)
-            .request_response::<DeviationRequest, PlanResponse>()
-            .request_user_header::<RequestHeader>()
-            .open()
-        {
-            Ok(plan) => plan,
-            Err(RequestResponseOpenError::DoesNotExist) => {
-                return Err(ClientError::NoService { service: names.name().to_owned() });
-            }
-            Err(e) => {
-                return Err(TransportError::Service { service: names.plan.to_string(), source: e.into() }.into());
-            }
+        let Some(plan) = open_plan_service(&node, &names.plan, None)? else {
+            return Err(ClientError::NoService { service: names.name().to_owned() });
         };
+        // A service created by a foreign process may allow fewer requests in flight.
+        let max_in_flight = MAX_IN_FLIGHT_PER_CLIENT.min(plan.static_config().max_active_requests_per_client()).max(1);
         let client = plan
             .client_builder()
-            .max_active_requests(MAX_IN_FLIGHT_PER_CLIENT)
+            .max_active_requests(max_in_flight)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| TransportError::port("client", &names.plan, e))?;
+            .map_err(|e| match e {
+                ClientCreateError::ExceedsMaxSupportedClients => TransportError::Full {
+                    service: names.plan.to_string(),
+                    setting: "max_clients",
+                    limit: Some(plan.static_config().max_clients()),
+                },
+                e => TransportError::port("client", &names.plan, e),
+            })?;
         let server_wake = event_service(&node, &names.server_wake)?;
         let client_wake = event_service(&node, &names.client_wake)?;
         let heartbeat = event_service(&node, &names.heartbeat)?;
@@ -159,7 +158,8 @@ impl ClientBuilder {
             header: RequestHeader { wake_listener: response_listener.id().value() },
             response_listener,
             heartbeat_listener: listener(&heartbeat, &names.heartbeat)?,
-            in_flight: Vec::with_capacity(MAX_IN_FLIGHT_PER_CLIENT),
+            in_flight: Vec::with_capacity(max_in_flight),
+            max_in_flight,
             next_id: 1,
             // Opening the service showed that the planner is there: silence from now on is a
             // lost heartbeat.
@@ -200,6 +200,9 @@ pub struct Client {
     response_listener: Listener<Ipc>,
     heartbeat_listener: Listener<Ipc>,
     header: RequestHeader,
+    /// Most requests in flight: [`MAX_IN_FLIGHT_PER_CLIENT`], or fewer where the service
+    /// allows fewer.
+    max_in_flight: usize,
     next_id: u64,
     liveness: Liveness,
     request_timeout: Option<Duration>,
@@ -260,8 +263,8 @@ impl Client {
         if let Some(reason) = self.liveness.verdict() {
             return Err(self.gone(reason));
         }
-        if self.in_flight.len() >= MAX_IN_FLIGHT_PER_CLIENT {
-            return Err(ClientError::TooManyInFlight { max: MAX_IN_FLIGHT_PER_CLIENT });
+        if self.in_flight.len() >= self.max_in_flight {
+            return Err(ClientError::TooManyInFlight { max: self.max_in_flight });
         }
         let id = RequestId(self.next_id);
         self.next_id = self.next_id.wrapping_add(1);
@@ -281,8 +284,8 @@ impl Client {
         deadline: MonoTime,
     ) -> Result<RequestId, ClientError> {
         self.read_heartbeats()?;
-        if self.in_flight.len() >= MAX_IN_FLIGHT_PER_CLIENT {
-            return Err(ClientError::TooManyInFlight { max: MAX_IN_FLIGHT_PER_CLIENT });
+        if self.in_flight.len() >= self.max_in_flight {
+            return Err(ClientError::TooManyInFlight { max: self.max_in_flight });
         }
         let id = RequestId(self.next_id);
         self.next_id = self.next_id.wrapping_add(1);
@@ -440,9 +443,7 @@ impl Client {
 
     fn send_error(&self, e: RequestSendError) -> ClientError {
         match e {
-            RequestSendError::ExceedsMaxActiveRequests => {
-                ClientError::TooManyInFlight { max: MAX_IN_FLIGHT_PER_CLIENT }
-            }
+            RequestSendError::ExceedsMaxActiveRequests => ClientError::TooManyInFlight { max: self.max_in_flight },
             e => TransportError::io("send a request", &self.names.plan, e).into(),
         }
     }

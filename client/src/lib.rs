@@ -8,6 +8,8 @@
 //!   [`Client::submit`]/[`Client::poll`].
 //! - [`monitor`]: [`DeadlineMonitor`], the fail-safe that stops the robot when no valid plan
 //!   arrives in time or the planner dies.
+//! - [`services`]: opening the planner's iceoryx2 services whoever created them first, and
+//!   [`ServiceConflict`], the one refusal where their settings make that impossible.
 //! - [`liveness`]: [`PlannerGone`], why the planner counts as gone, for clients and monitors
 //!   alike.
 //! - [`clock`]: [`MonoTime`], absolute `CLOCK_MONOTONIC` time shared by all processes on a
@@ -19,18 +21,20 @@ pub mod client;
 pub mod clock;
 pub mod liveness;
 pub mod monitor;
+pub mod services;
 pub mod wire;
 
 pub use clock::MonoTime;
 pub use wire::{
     BackupPlan, Deviation, DeviationEvent, DeviationRequest, ErrorReason, MAX_PATH_POINTS, PlanResponse, PlanStats,
-    PlanStatus, Planner, RequestHeader, RequestId, WireError,
+    PlanStatus, Planner, RequestHeader, RequestId, WireError, WireType,
 };
 pub mod transport;
 
 pub use client::{Client, ClientBuilder, ClientError};
 pub use liveness::PlannerGone;
 pub use monitor::{DeadlineMonitor, MonitorBuilder, MonitorError, PlanVerdict, StopReason};
+pub use services::ServiceConflict;
 pub use transport::{
     HeartbeatPublisher, IncomingRequest, ServerEndpoint, ServerEndpointBuilder, ServerError, ServiceNames,
     TransportError,

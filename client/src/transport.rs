@@ -48,16 +48,16 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use iceoryx2::active_request::ActiveRequest;
-use iceoryx2::port::listener::{Listener, ListenerWaitError};
-use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::listener::{Listener, ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyError};
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use tracing::{debug, info, warn};
 
 use crate::clock::MonoTime;
+use crate::services::{PlanSettings, ServiceConflict, open_event_service, open_plan_service};
 use crate::wire::{
     BackupPlan, DeviationEvent, DeviationRequest, ErrorReason, PlanResponse, RequestHeader, RequestId, WireError,
 };
@@ -119,6 +119,23 @@ pub enum TransportError {
         /// iceoryx2's error.
         #[source]
         source: BoxError,
+    },
+    /// A service exists with settings Tandem cannot work with (created first by another
+    /// process); the message says how to clear it.
+    #[error(transparent)]
+    Conflict(#[from] ServiceConflict),
+    /// A service has no room for one more port or node of this kind.
+    #[error(
+        "service `{service}` is full: all {} its `{setting}` allows are in use; stop idle peers, or stop every process of this planner so that `tandem serve` recreates the service with Tandem's settings",
+        limit.map_or_else(|| "that".to_owned(), |n| n.to_string())
+    )]
+    Full {
+        /// The iceoryx2 service name.
+        service: String,
+        /// The iceoryx2 setting that bounds it (`max_listeners`, `max_clients`, ...).
+        setting: &'static str,
+        /// The bound, where known.
+        limit: Option<usize>,
     },
     /// A port could not be created.
     #[error("cannot create the {port} on `{service}`: {source}")]
@@ -216,36 +233,45 @@ pub(crate) fn create_node(role: &str, handle_signals: bool) -> Result<Node<Ipc>,
         .map_err(|e| TransportError::Node(e.into()))
 }
 
-/// Opens or creates an event service with the one set of settings every side uses (iceoryx2
-/// checks explicitly set settings when it opens an existing service).
+/// Opens an event service as it exists, or creates it with Tandem's settings
+/// ([`services`](crate::services)).
 pub(crate) fn event_service(node: &Node<Ipc>, name: &ServiceName) -> Result<EventFactory<Ipc>, TransportError> {
-    node.service_builder(name)
-        .event()
-        .max_listeners(event::MAX_PORTS)
-        .max_notifiers(event::MAX_PORTS)
-        .max_nodes(event::MAX_NODES)
-        .event_id_max_value(event::MAX)
-        .notifier_dead_event(EventId::new(event::PEER_DEAD))
-        .open_or_create()
-        .map_err(|e| TransportError::Service { service: name.to_string(), source: e.into() })
+    open_event_service(node, name)
 }
 
 pub(crate) fn listener(factory: &EventFactory<Ipc>, name: &ServiceName) -> Result<Listener<Ipc>, TransportError> {
-    factory.listener_builder().create().map_err(|e| TransportError::port("listener", name, e))
+    factory.listener_builder().create().map_err(|e| match e {
+        ListenerCreateError::ExceedsMaxSupportedListeners => TransportError::Full {
+            service: name.to_string(),
+            setting: "max_listeners",
+            limit: Some(factory.static_config().max_listeners()),
+        },
+        e => TransportError::port("listener", name, e),
+    })
 }
 
 pub(crate) fn notifier(factory: &EventFactory<Ipc>, name: &ServiceName) -> Result<Notifier<Ipc>, TransportError> {
-    factory
-        .notifier_builder()
-        .default_event_id(EventId::new(event::SIGNAL))
-        .create()
-        .map_err(|e| TransportError::port("notifier", name, e))
+    factory.notifier_builder().default_event_id(EventId::new(event::SIGNAL)).create().map_err(|e| match e {
+        NotifierCreateError::ExceedsMaxSupportedNotifiers => TransportError::Full {
+            service: name.to_string(),
+            setting: "max_notifiers",
+            limit: Some(factory.static_config().max_notifiers()),
+        },
+        e => TransportError::port("notifier", name, e),
+    })
+}
+
+/// A notification's outcome: a service created by another process with a `deadline` reports
+/// a missed one after delivering the notification, which is no failure for Tandem.
+fn delivered(result: Result<(), NotifierNotifyError>) -> Result<(), NotifierNotifyError> {
+    match result {
+        Err(NotifierNotifyError::MissedDeadline) => Ok(()),
+        other => other,
+    }
 }
 
 pub(crate) fn notify(notifier: &Notifier<Ipc>, id: usize, name: &ServiceName) -> Result<(), TransportError> {
-    notifier
-        .notify_with_custom_event_id(EventId::new(id))
-        .map(|_| ())
+    delivered(notifier.notify_with_custom_event_id(EventId::new(id)).map(|_| ()))
         .map_err(|e| TransportError::io("notify", name, e))
 }
 
@@ -263,8 +289,7 @@ pub(crate) fn notify_listener(
         if details.listener_id.value() != listener {
             return CallbackProgression::Continue;
         }
-        result = monofier
-            .notify_with_custom_event_id(EventId::new(id))
+        result = delivered(monofier.notify_with_custom_event_id(EventId::new(id)))
             .map(|()| true)
             .map_err(|e| TransportError::io("notify a listener", name, e));
         CallbackProgression::Stop
@@ -330,18 +355,6 @@ pub enum ServerError {
         /// The planner name.
         service: String,
     },
-    /// The planner's service exists with settings this server cannot use (it was created
-    /// with fewer `max_clients`, or by a build with other wire types) and is still held open
-    /// by some peer.
-    #[error(
-        "service `{service}` exists with incompatible settings ({detail}); start with the settings it was created with, or stop every peer that holds it"
-    )]
-    IncompatibleService {
-        /// The iceoryx2 service name.
-        service: String,
-        /// iceoryx2's verdict.
-        detail: String,
-    },
     /// SIGINT or SIGTERM arrived: call [`ServerEndpoint::shutdown`] and exit.
     #[error("termination requested (SIGINT/SIGTERM); shut the endpoint down")]
     TerminationRequested,
@@ -368,7 +381,8 @@ impl ServerEndpointBuilder {
     }
 
     /// Accept at most `n` clients (default [`DEFAULT_MAX_CLIENTS`]). Fixed when the service is
-    /// first created; a later server asking for more than the existing service allows fails.
+    /// first created: a server that finds it created (by an earlier server, or a foreign
+    /// process) with room for fewer serves as many as it allows, and warns.
     #[must_use]
     pub fn max_clients(mut self, n: usize) -> Self {
         self.max_clients = n.max(1);
@@ -408,33 +422,54 @@ impl ServerEndpointBuilder {
             let _ = node.wait(Duration::ZERO);
         }
 
-        let plan = node
-            .service_builder(&names.plan)
-            .request_response::<DeviationRequest, PlanResponse>()
-            .request_user_header::<RequestHeader>()
-            .max_servers(1)
-            .max_clients(self.max_clients)
-            .max_nodes(self.max_clients.saturating_add(4))
-            .max_active_requests_per_client(MAX_IN_FLIGHT_PER_CLIENT)
-            .max_response_buffer_size(2)
-            .open_or_create()
-            .map_err(|e| match e {
-                RequestResponseOpenOrCreateError::RequestResponseOpenError(open) => {
-                    ServerError::IncompatibleService { service: names.plan.to_string(), detail: format!("{open:?}") }
-                }
-                e => TransportError::Service { service: names.plan.to_string(), source: e.into() }.into(),
-            })?;
+        let settings = PlanSettings { max_clients: self.max_clients };
+        let plan = open_plan_service(&node, &names.plan, Some(settings))?
+            .ok_or_else(|| TransportError::Service { service: names.plan.to_string(), source: "vanished".into() })?;
+        // The service may have been created by another process, with iceoryx2's defaults
+        // (up to 2 servers): a live server is seen by count, not by a refused port.
+        let already_running = || ServerError::AlreadyRunning { service: names.name().to_owned() };
+        if plan.dynamic_config().number_of_servers() > 0 {
+            return Err(already_running());
+        }
         let server = match plan.server_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create() {
             Ok(server) => server,
-            Err(ServerCreateError::ExceedsMaxSupportedServers) => {
-                return Err(ServerError::AlreadyRunning { service: names.name().to_owned() });
-            }
+            Err(ServerCreateError::ExceedsMaxSupportedServers) => return Err(already_running()),
             Err(e) => return Err(TransportError::port("server", &names.plan, e).into()),
         };
+        if plan.dynamic_config().number_of_servers() > 1 {
+            // Two servers started at once: both give way rather than share the clients.
+            return Err(already_running());
+        }
+        let limits = plan.static_config();
+        if limits.max_clients() < self.max_clients {
+            warn!(
+                service = %names.plan,
+                max_clients = limits.max_clients(),
+                asked = self.max_clients,
+                "the plan service was created by another process with fewer clients than asked; serving at most its {}",
+                limits.max_clients()
+            );
+        }
 
         let server_wake = event_service(&node, &names.server_wake)?;
         let client_wake = event_service(&node, &names.client_wake)?;
         let heartbeat = event_service(&node, &names.heartbeat)?;
+        for (name, setting, have) in [
+            (&names.server_wake, "max_notifiers", server_wake.static_config().max_notifiers()),
+            (&names.client_wake, "max_listeners", client_wake.static_config().max_listeners()),
+            (&names.heartbeat, "max_listeners", heartbeat.static_config().max_listeners()),
+        ] {
+            // One port per client on each (the server's own are of the other kind).
+            if have < self.max_clients {
+                warn!(
+                    service = %name,
+                    setting,
+                    have,
+                    asked = self.max_clients,
+                    "created by another process with room for fewer clients than asked; more clients than it allows are refused"
+                );
+            }
+        }
         let request_listener = listener(&server_wake, &names.server_wake)?;
         let response_notifier = Arc::new(notifier(&client_wake, &names.client_wake)?);
         let heartbeat_notifier = notifier(&heartbeat, &names.heartbeat)?;

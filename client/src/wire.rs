@@ -174,6 +174,29 @@ impl From<UnknownCode> for WireError {
     }
 }
 
+/// A payload of the wire protocol, with the versioned name iceoryx2 knows it by.
+///
+/// The name is spelled twice, in `#[type_name]` for iceoryx2 and here, because reading it back
+/// from iceoryx2 is `unsafe`. The tests in `client/tests/layout.rs` keep the two in step and tie
+/// each name to one exact layout (field names, types, offsets, sizes): iceoryx2 itself compares
+/// only name, size and alignment, so a layout change that kept the name would open silently.
+pub trait WireType: Copy {
+    /// The iceoryx2 type name, version included (`tandem::DeviationRequest.v1`).
+    const TYPE_NAME: &'static str;
+}
+
+impl WireType for DeviationRequest {
+    const TYPE_NAME: &'static str = "tandem::DeviationRequest.v1";
+}
+
+impl WireType for RequestHeader {
+    const TYPE_NAME: &'static str = "tandem::RequestHeader.v1";
+}
+
+impl WireType for PlanResponse {
+    const TYPE_NAME: &'static str = "tandem::PlanResponse.v2";
+}
+
 /// The planner-preference byte: 1 = the service's choice (`auto`), otherwise 1 + the
 /// [`Planner::code`] asked for (2 = rrt, 3 = guided, 4 = lattice).
 #[must_use]
@@ -837,7 +860,8 @@ mod tests {
     }
 
     /// The byte layout docs/PROTOCOL.md publishes. A change here must change the type names'
-    /// versions (iceoryx2 compares only name, size and alignment) and that document.
+    /// versions (iceoryx2 compares only name, size and alignment) and that document;
+    /// `client/tests/layout.rs` fails on any layout change that keeps a name.
     #[test]
     fn layouts_are_the_published_ones() {
         use core::mem::{align_of, offset_of, size_of};

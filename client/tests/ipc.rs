@@ -352,9 +352,10 @@ fn only_one_server_per_planner() {
     let _first = TestServer::start(&name, Behaviour::Echo);
     let second = ServerEndpoint::builder().service(&name).max_clients(4).handle_termination_signals(false).open();
     assert!(matches!(second, Err(tandem_client::ServerError::AlreadyRunning { .. })), "{second:?}");
-    // Asking for more clients than the live service was created with is refused, clearly.
+    // Asking for more clients than the live service was created with changes nothing: a
+    // server is live, and that is what the refusal says.
     let bigger = ServerEndpoint::builder().service(&name).max_clients(16).handle_termination_signals(false).open();
-    assert!(matches!(bigger, Err(tandem_client::ServerError::IncompatibleService { .. })), "{bigger:?}");
+    assert!(matches!(bigger, Err(tandem_client::ServerError::AlreadyRunning { .. })), "{bigger:?}");
 }
 
 /// The wake-up is targeted: answers to client A wake A's listener alone, and a bystander's

@@ -377,3 +377,63 @@ fn guided_requests_use_guidancenet_and_fall_back_without_a_model() {
         assert_valid(&map, &cases[0], &plan);
     }
 }
+
+/// A foreign process that created all four services first with iceoryx2's default settings
+/// (as iceoryx2's own examples do, `open_or_create()` with nothing set) neither stops
+/// `tandem serve` nor breaks it: it starts, and a client gets valid plans.
+#[test]
+fn tandem_serve_starts_and_serves_when_a_foreign_process_created_its_services_first() {
+    use iceoryx2::prelude::{NodeBuilder, SignalHandlingMode};
+    let (map, checker) = checker();
+    let name = tandem_tests::unique_service("foreign");
+    let names = tandem_client::ServiceNames::new(&name).unwrap();
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<tandem_client::transport::Ipc>()
+        .unwrap();
+    let _plan = node
+        .service_builder(&names.plan)
+        .request_response::<DeviationRequest, tandem_client::PlanResponse>()
+        .request_user_header::<tandem_client::RequestHeader>()
+        .open_or_create()
+        .unwrap();
+    let _events: Vec<_> = [&names.server_wake, &names.client_wake, &names.heartbeat]
+        .into_iter()
+        .map(|n| node.service_builder(n).event().open_or_create().unwrap())
+        .collect();
+    let mut service = Service::start(&name, &[]);
+    let mut client = service.client();
+    let cases = sample_cases(&map, &checker, 5, 3, &SamplingOptions::default()).unwrap();
+    let mut usable = 0;
+    for case in &cases {
+        let plan = plan_retrying(&mut client, || event(case, Duration::from_millis(500)));
+        assert_proof_is_whole(&plan);
+        if plan.is_usable() {
+            usable += 1;
+            assert_valid(&map, case, &plan);
+        }
+    }
+    assert!(usable > 0, "no plan from a service whose services a foreign process created");
+    assert!(service.child.try_wait().unwrap().is_none(), "tandem serve exited");
+}
+
+/// Where iceoryx2 makes serving impossible (here: a foreign creator made iceoryx2 send
+/// Tandem's goodbye id whenever a notifier is dropped), `tandem serve` refuses with a message
+/// that names the service, the setting and how to clear it.
+#[test]
+fn tandem_serve_refuses_a_conflicting_service_with_a_message_that_says_what_to_do() {
+    use iceoryx2::prelude::{EventId, NodeBuilder, SignalHandlingMode};
+    let name = tandem_tests::unique_service("conflict");
+    let names = tandem_client::ServiceNames::new(&name).unwrap();
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<tandem_client::transport::Ipc>()
+        .unwrap();
+    let _beat = node.service_builder(&names.heartbeat).event().notifier_dead_event(EventId::new(1)).create().unwrap();
+    let out = Command::new(tandem_tests::tandem_binary()).args(["serve", "--service", &name]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for part in [names.heartbeat.as_str(), "notifier_dead_event = 1", "iox2 service details", "dead-node cleanup"] {
+        assert!(stderr.contains(part), "stderr lacks {part:?}: {stderr}");
+    }
+}
