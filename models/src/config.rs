@@ -39,6 +39,10 @@ impl Default for GuidanceNetConfig {
     }
 }
 
+/// Largest value of any size in a [`GuidanceNetConfig`]. A `model.json` is input: with every
+/// size bounded, the shapes derived from it cannot overflow (`feature_len` ≤ 2^36).
+pub const MAX_SIZE: usize = 4096;
+
 /// Per-step inputs beside the image features: θ0 encoding (2) and the position (2).
 pub const STEP_INPUTS: usize = 4;
 /// Outputs per step: (cos, sin) of θ(t) − θ0.
@@ -50,6 +54,14 @@ pub enum ConfigError {
     /// A size that must be positive is zero.
     #[error("network config: `{0}` must be > 0")]
     Zero(&'static str),
+    /// A size is larger than any network this crate builds ([`MAX_SIZE`]).
+    #[error("network config: `{name}` = {value} is larger than the {MAX_SIZE} this crate supports")]
+    TooLarge {
+        /// The field.
+        name: &'static str,
+        /// Its value.
+        value: usize,
+    },
     /// The image is too small for two convolutions and one pooling window.
     #[error(
         "network config: image_side {side} is too small for two {kernel}×{kernel} convolutions and a {pool}×{pool} pool"
@@ -78,6 +90,9 @@ impl GuidanceNetConfig {
         ] {
             if v == 0 {
                 return Err(ConfigError::Zero(name));
+            }
+            if v > MAX_SIZE {
+                return Err(ConfigError::TooLarge { name, value: v });
             }
         }
         let shrink = 2 * (self.kernel - 1);
@@ -270,6 +285,20 @@ mod tests {
         assert_eq!(c.conv1_side(), 26);
         assert_eq!(c.feature_len(), 2304);
         InputConventions::default().validate(&c).unwrap();
+    }
+
+    /// Regression: a `model.json` with `kernel` = u64::MAX made `validate` panic ("attempt
+    /// to multiply with overflow"); found by `models/tests/fuzz.rs`.
+    #[test]
+    fn huge_sizes_are_refused_not_overflowed() {
+        for c in [
+            GuidanceNetConfig { kernel: usize::MAX, ..Default::default() },
+            GuidanceNetConfig { image_side: usize::MAX, ..Default::default() },
+            GuidanceNetConfig { pool: usize::MAX, ..Default::default() },
+            GuidanceNetConfig { conv2_filters: 1 << 40, ..Default::default() },
+        ] {
+            assert!(matches!(c.validate(), Err(ConfigError::TooLarge { .. })), "{c:?}");
+        }
     }
 
     #[test]

@@ -146,7 +146,17 @@ pub fn serve(
                 // Checked above: the preparation fits the checker.
                 let Ok(mut planners) = Planners::new(checker, prepared, predictor, options) else { return };
                 while let Some(request) = queue.pop() {
-                    let counter = if answer_request(&mut planners, options, request) { &answered } else { &failed };
+                    let counter = match answer_request(&mut planners, options, request) {
+                        Answer::Sent => &answered,
+                        Answer::NotDelivered => &failed,
+                        Answer::Panicked => {
+                            // Its buffers may be half-written: start from fresh planners.
+                            if let Ok(fresh) = Planners::new(checker, prepared, predictor, options) {
+                                planners = fresh;
+                            }
+                            &answered
+                        }
+                    };
                     counter.fetch_add(1, Ordering::Relaxed);
                 }
             });
@@ -245,38 +255,60 @@ impl JobQueue {
     }
 }
 
-fn answer_request(planners: &mut Planners<'_>, options: &DaemonOptions, request: IncomingRequest) -> bool {
+/// What became of one request.
+enum Answer {
+    Sent,
+    NotDelivered,
+    /// Decoding or planning panicked (a bug): the client got `bad_request`/`internal`.
+    Panicked,
+}
+
+fn answer_request(planners: &mut Planners<'_>, options: &DaemonOptions, request: IncomingRequest) -> Answer {
     let id = request.request_id().0;
     let span = info_span!("request", id, planner = tracing::field::Empty, budget_us = tracing::field::Empty);
     let _guard = span.enter();
-    let event = match request.event() {
-        Ok(event) => event,
-        Err(e) => {
-            warn!(error = %e, "bad request");
-            return report(request.reject(e.reason()));
+    // A panic here is a bug, but it must cost one answer, not the worker and every request
+    // queued behind it: the client gets a typed `internal` refusal at once.
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let event = request.event()?;
+        let now = MonoTime::now();
+        debug!(
+            queued_us = request
+                .received_at()
+                .saturating_duration_since(MonoTime::from_nanos(request.raw().sent_at_ns))
+                .as_micros() as u64,
+            waited_us = now.saturating_duration_since(request.received_at()).as_micros() as u64,
+            "received"
+        );
+        Ok::<BackupPlan, tandem_client::WireError>(plan_event(planners, options, &event, now))
+    }));
+    match outcome {
+        Ok(Ok(plan)) => {
+            if plan.status == PlanStatus::BadRequest {
+                warn!(reason = ?plan.reason, "bad request");
+            }
+            report(request.respond_plan(&plan))
         }
-    };
-    let now = MonoTime::now();
-    debug!(
-        queued_us =
-            request.received_at().saturating_duration_since(MonoTime::from_nanos(request.raw().sent_at_ns)).as_micros()
-                as u64,
-        waited_us = now.saturating_duration_since(request.received_at()).as_micros() as u64,
-        "received"
-    );
-    let plan = plan_event(planners, options, &event, now);
-    if plan.status == PlanStatus::BadRequest {
-        warn!(reason = ?plan.reason, "bad request");
+        Ok(Err(e)) => {
+            warn!(error = %e, "bad request");
+            report(request.reject(e.reason()))
+        }
+        Err(_) => {
+            error!(raw = ?request.raw(), "planning this request panicked; answered `internal`");
+            match report(request.reject(ErrorReason::Internal)) {
+                Answer::Sent => Answer::Panicked,
+                other => other,
+            }
+        }
     }
-    report(request.respond_plan(&plan))
 }
 
-fn report(sent: Result<(), ServerError>) -> bool {
+fn report(sent: Result<(), ServerError>) -> Answer {
     match sent {
-        Ok(()) => true,
+        Ok(()) => Answer::Sent,
         Err(e) => {
             error!(error = %e, "answer not delivered");
-            false
+            Answer::NotDelivered
         }
     }
 }
