@@ -8,6 +8,8 @@ pub mod cspace;
 pub mod daemon;
 pub mod dataset;
 pub mod eval;
+pub mod fuzz;
 pub mod guidance;
 pub mod plot;
 pub mod render;
+pub mod soak;

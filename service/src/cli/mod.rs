@@ -3,12 +3,14 @@
 mod cases;
 mod dataset;
 mod eval;
+mod fuzz;
 mod load;
 mod map;
 mod monitor;
 mod plan;
 mod render;
 mod serve;
+mod soak;
 mod train;
 
 use anyhow::{Context, Result};
@@ -40,6 +42,10 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Send deviation events to a running service and measure latency.
     Load(load::LoadArgs),
+    /// Hostile requests through a running service: every one must get a typed answer.
+    Fuzz(fuzz::FuzzArgs),
+    /// Clients coming and going while the service is killed (`kill -9`) and restarted.
+    Soak(soak::SoakArgs),
     /// Run the fail-safe deadline monitor as its own process.
     Monitor(monitor::MonitorArgs),
     /// Make GuidanceNet training data (the paper's protocol).
@@ -61,6 +67,8 @@ pub fn run() -> Result<ExitCode> {
         Command::Map(cmd) => map::run(cmd),
         Command::Serve(args) => serve::run(args),
         Command::Load(args) => load::run(args),
+        Command::Fuzz(args) => fuzz::run(args),
+        Command::Soak(args) => soak::run(args),
         Command::Monitor(args) => monitor::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Train(args) => train::run(args),
