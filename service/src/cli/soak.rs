@@ -152,9 +152,16 @@ impl Drop for Service {
 }
 
 pub fn run(args: SoakArgs) -> Result<ExitCode> {
-    if !(args.minutes > 0.0 && args.rate > 0.0 && args.deadline_ms > 0.0 && args.clients > 0)
-        || !(args.kill_min_s > 0.0 && args.kill_max_s >= args.kill_min_s)
-        || !(args.client_min_s > 0.0 && args.client_max_s >= args.client_min_s && args.sample_s > 0.0)
+    let positive = [args.minutes, args.rate, args.deadline_ms, args.kill_min_s, args.client_min_s, args.sample_s]
+        .iter()
+        .all(|&v| v > 0.0);
+    let finite = [args.minutes, args.kill_max_s, args.client_max_s, args.down_max_ms].iter().all(|v| v.is_finite());
+    if !positive
+        || !finite
+        || args.down_max_ms < 0.0
+        || args.clients == 0
+        || args.kill_max_s < args.kill_min_s
+        || args.client_max_s < args.client_min_s
     {
         bail!("durations and rates must be > 0, and each max ≥ its min");
     }
