@@ -208,7 +208,9 @@ class PlannerDies(unittest.TestCase):
                 with self.assertRaises(PlannerGone) as e:
                     monitor.plan_arrived(pending.wait())
                 monitor.request_failed(e.exception)
-            self.assertEqual(e.exception.why, GoneReason.HEARTBEAT_LOST)
+            # Silent heartbeats, or the dead server's port already cleaned up by iceoryx2's
+            # dead-node cleanup: either way gone without a goodbye.
+            self.assertIn(e.exception.why, (GoneReason.HEARTBEAT_LOST, GoneReason.DISCONNECTED))
             self.assertEqual(len(stops), 1, stops)
             self.assertIn(stops[0].cause, (StopCause.PLANNER_GONE, StopCause.DEADLINE_MISSED))
             self.assertEqual(stops[0].request_id, pending.request_id)
