@@ -389,13 +389,7 @@ impl Client {
             }
         };
         let result = match received {
-            // Sent after the deadline: the fail-safe has already acted on it.
-            Some(Ok(plan)) if plan.stats.sent_at_ns > entry.deadline.as_nanos() => Err(ClientError::TimedOut { id }),
-            Some(Ok(plan)) if plan.status == PlanStatus::BadRequest => {
-                Err(ClientError::Rejected { id, reason: plan.reason })
-            }
-            Some(Ok(plan)) => Ok(plan),
-            Some(Err(source)) => Err(ClientError::BadResponse { id, source }),
+            Some(answer) => classify(id, entry.deadline, answer),
             None => {
                 self.read_heartbeats()?;
                 let Some(entry) = self.in_flight.get(index) else {
@@ -403,10 +397,11 @@ impl Client {
                 };
                 let entry_deadline = entry.deadline;
                 if !entry.pending.is_connected() {
-                    // Read once more: the answer may have landed just before the disconnect.
+                    // Read once more: the answer may have landed just before the disconnect
+                    // (the server closes its end of each request when it has answered). It
+                    // is judged exactly like one read on the first try.
                     match entry.pending.receive() {
-                        Ok(Some(response)) => BackupPlan::try_from(response.payload())
-                            .map_err(|source| ClientError::BadResponse { id, source }),
+                        Ok(Some(response)) => classify(id, entry_deadline, BackupPlan::try_from(response.payload())),
                         _ => {
                             let reason = match self.liveness.verdict() {
                                 Some(PlannerGone::ShutDown) => PlannerGone::ShutDown,
@@ -449,9 +444,43 @@ impl Client {
     }
 }
 
+/// What an answer read off the wire means for request `id`: the one judgement, wherever the
+/// answer was read.
+fn classify(
+    id: RequestId,
+    deadline: MonoTime,
+    answer: Result<BackupPlan, WireError>,
+) -> Result<BackupPlan, ClientError> {
+    match answer {
+        // Sent after the deadline: the fail-safe has already acted on it.
+        Ok(plan) if plan.stats.sent_at_ns > deadline.as_nanos() => Err(ClientError::TimedOut { id }),
+        Ok(plan) if plan.status == PlanStatus::BadRequest => Err(ClientError::Rejected { id, reason: plan.reason }),
+        Ok(plan) => Ok(plan),
+        Err(source) => Err(ClientError::BadResponse { id, source }),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Regression: an answer read on the second try, after the server had closed its end of
+    /// the request, skipped the checks: `bad_request` came back as `Ok` and a late answer as
+    /// a plan (737 of 10^6 requests in `tandem fuzz`). Both reads now go through `classify`.
+    #[test]
+    fn every_answer_is_judged_the_same_way() {
+        let deadline = MonoTime::from_nanos(1_000);
+        let rejected = BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::NonFinite));
+        assert!(matches!(
+            classify(RequestId(1), deadline, Ok(rejected)),
+            Err(ClientError::Rejected { reason: Some(ErrorReason::NonFinite), .. })
+        ));
+        let mut late = BackupPlan::without_path(PlanStatus::NoPlan, None);
+        late.stats.sent_at_ns = 1_001;
+        assert!(matches!(classify(RequestId(1), deadline, Ok(late)), Err(ClientError::TimedOut { .. })));
+        let fine = BackupPlan::without_path(PlanStatus::Infeasible, Some(ErrorReason::PathBlocked));
+        assert!(classify(RequestId(1), deadline, Ok(fine)).is_ok());
+    }
 
     #[test]
     fn client_can_move_between_threads() {

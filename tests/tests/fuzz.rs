@@ -201,7 +201,7 @@ fn tandem_fuzz_through_a_real_service_loses_nothing() {
     assert!(out.status.success(), "{summary:#}");
     assert_eq!(summary["requests"], 2000, "{summary:#}");
     assert_eq!(summary["answered"], 2000, "{summary:#}");
-    for zero in ["lost", "untyped", "panics"] {
+    for zero in ["lost", "untyped", "panics", "inconsistent"] {
         assert_eq!(summary[zero], 0, "{zero}: {summary:#}");
     }
     assert_eq!(summary["service_alive_after"], true);

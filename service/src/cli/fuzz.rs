@@ -68,6 +68,8 @@ pub struct FuzzSummary {
     untyped: u64,
     /// Answers `bad_request`/`internal`: a panic the daemon caught (a bug either way).
     panics: u64,
+    /// A `bad_request` answer the client returned as a plan instead of a refusal (a bug).
+    inconsistent: u64,
     /// Answer by status (`bad_request` split by reason).
     statuses: BTreeMap<String, u64>,
     /// Answer by corrupted field.
@@ -138,7 +140,11 @@ pub fn run(args: FuzzArgs) -> Result<ExitCode> {
     if let Some(path) = &args.out {
         write_json(&summary, Some(path))?;
     }
-    let clean = summary.lost == 0 && summary.untyped == 0 && summary.panics == 0 && summary.service_alive_after;
+    let clean = summary.lost == 0
+        && summary.untyped == 0
+        && summary.panics == 0
+        && summary.inconsistent == 0
+        && summary.service_alive_after;
     Ok(if clean { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
@@ -248,6 +254,7 @@ impl ClientRun<'_> {
             Ok(plan) => {
                 s.answered += 1;
                 s.usable_plans += u64::from(plan.is_usable());
+                s.inconsistent += u64::from(plan.status == tandem_client::PlanStatus::BadRequest);
             }
             Err(ClientError::Rejected { reason, .. }) => {
                 s.answered += 1;
