@@ -2,10 +2,15 @@
 //! deadline or the robot is told to stop — exactly once, at the deadline.
 //!
 //! The [`DeadlineMonitor`] does not trust the planner, the transport or the client code: it
-//! has its own thread that sleeps (on a condition variable, never spinning) until the earliest
-//! deadline it watches and fires the stop action for every deadline that passes without
+//! has its own thread that sleeps (parked, never spinning) until the earliest deadline it
+//! watches and fires the stop action for every deadline that passes without
 //! [`DeadlineMonitor::plan_arrived`] having seen a usable plan. It therefore fires whether the
 //! planner answered too late, crashed, hangs, or never existed.
+//!
+//! That thread runs under `SCHED_FIFO` where the system allows it and takes no lock on its way
+//! to a firing: the deviations live in a table of atomic slots allocated at start, and "fired"
+//! versus "settled by a plan" is decided by one compare-and-swap, so a caller preempted while
+//! it registers a deviation cannot make a stop late (no priority inversion).
 //!
 //! Optionally ([`MonitorBuilder::watch_planner`]) a second thread listens to the planner's
 //! heartbeat and reports a dead planner ([`PlannerGone`]) as soon as it is silent for the
@@ -19,10 +24,11 @@
 //! the monitor keeps watching.
 
 use core::time::Duration;
+use std::collections::VecDeque;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 
 use iceoryx2::port::listener::Listener;
@@ -114,6 +120,12 @@ pub enum MonitorError {
         /// The request.
         id: RequestId,
     },
+    /// As many deviations as the monitor's capacity are in flight.
+    #[error("the deadline monitor already watches {capacity} deviations (its capacity)")]
+    Full {
+        /// [`MonitorBuilder::capacity`].
+        capacity: usize,
+    },
 }
 
 type StopFn = Box<dyn Fn(StopReason) + Send + 'static>;
@@ -129,6 +141,7 @@ pub struct MonitorBuilder {
     planner: Option<(String, Duration)>,
     thread_setup: Option<SetupFn>,
     realtime: Option<u8>,
+    capacity: usize,
 }
 
 impl core::fmt::Debug for MonitorBuilder {
@@ -177,6 +190,15 @@ impl MonitorBuilder {
         self
     }
 
+    /// How many deviations may be in flight at once (default [`DEFAULT_CAPACITY`]); more is
+    /// refused with [`MonitorError::Full`]. The table is allocated once, at start, so that
+    /// the deadline thread never allocates to fire.
+    #[must_use]
+    pub fn capacity(mut self, capacity: usize) -> Self {
+        self.capacity = capacity.max(1);
+        self
+    }
+
     /// Runs `f` first thing on the deadline thread (after its scheduling is set), e.g. to pin
     /// it to a core.
     #[must_use]
@@ -191,9 +213,12 @@ impl MonitorBuilder {
     /// [`MonitorError::Spawn`] when a thread cannot start; [`MonitorError::Transport`] when
     /// the heartbeat service cannot be opened.
     pub fn start(self) -> Result<DeadlineMonitor, MonitorError> {
+        let (immediate, immediate_stops) = mpsc::channel();
         let shared = Arc::new(Shared {
-            state: Mutex::new(State::default()),
-            wake: Condvar::new(),
+            slots: (0..self.capacity).map(|_| Slot::default()).collect(),
+            callers: Mutex::new(Callers::default()),
+            immediate,
+            stopping: AtomicBool::new(false),
             planner: AtomicU8::new(PLANNER_UNKNOWN),
         });
         let heartbeat = match self.planner {
@@ -218,7 +243,7 @@ impl MonitorBuilder {
                 if let Some(setup) = setup {
                     run_callback("thread setup", setup);
                 }
-                deadline_loop(&thread_shared, &stop_action);
+                deadline_loop(&thread_shared, &immediate_stops, &stop_action);
             })
             .map_err(MonitorError::Spawn)?;
         let scheduling = scheduling.recv().unwrap_or(Scheduling::Normal);
@@ -233,39 +258,95 @@ const PLANNER_UNKNOWN: u8 = 0;
 const PLANNER_ALIVE: u8 = 1;
 const PLANNER_DEAD: u8 = 2;
 
+/// Deviations one monitor watches at once unless [`MonitorBuilder::capacity`] says otherwise:
+/// a robot has a handful in flight; the deadline thread scans them all on each wake-up
+/// (256 atomic loads, well under a microsecond).
+pub const DEFAULT_CAPACITY: usize = 256;
+
+/// One watched deviation. The deadline thread only reads slots and moves them from
+/// `WATCHING` to `FIRED` by compare-and-swap; it takes no lock a caller can hold, so a caller
+/// preempted by a CPU hog in the middle of [`DeadlineMonitor::watch`] cannot delay a firing.
+#[derive(Debug, Default)]
+struct Slot {
+    /// `generation << 8 | tag`. The generation changes each time the slot is freed, so a
+    /// compare-and-swap against an earlier incarnation fails.
+    word: AtomicU64,
+    request_id: AtomicU64,
+    deadline_ns: AtomicU64,
+}
+
+const FREE: u64 = 0;
+const WATCHING: u64 = 1;
+/// The deadline thread fired it (deadline passed, or the monitor shut down).
+const FIRED: u64 = 2;
+/// A caller settled it with a stop (unusable answer, failed request).
+const STOPPED: u64 = 3;
+
+fn tag(word: u64) -> u64 {
+    word & 0xff
+}
+
+fn retagged(word: u64, tag: u64) -> u64 {
+    (word & !0xff) | tag
+}
+
+fn freed(word: u64) -> u64 {
+    (word & !0xff).wrapping_add(0x100) | FREE
+}
+
 #[derive(Debug)]
 struct Shared {
-    state: Mutex<State>,
-    wake: Condvar,
+    slots: Box<[Slot]>,
+    /// Serialises the callers (slot allocation, lookups); the deadline thread never takes it.
+    callers: Mutex<Callers>,
+    /// Stops decided on a caller's thread, for the deadline thread to run.
+    immediate: mpsc::Sender<StopReason>,
+    stopping: AtomicBool,
     planner: AtomicU8,
 }
 
-impl Shared {
-    fn lock(&self) -> MutexGuard<'_, State> {
-        // The state stays consistent across a panic (callbacks run outside the lock).
-        self.state.lock().unwrap_or_else(PoisonError::into_inner)
-    }
-}
-
+/// What only callers touch.
 #[derive(Debug, Default)]
-struct State {
-    watched: Vec<(RequestId, MonoTime)>,
-    /// Stops to fire now, decided outside the monitor thread.
-    immediate: Vec<StopReason>,
-    /// Deviations the stop action fired for (most recent last, bounded), to tell "too late"
-    /// from "never watched".
-    fired: Vec<RequestId>,
-    stopping: bool,
+struct Callers {
+    /// Deviations whose stop fired and whose slot was reused (most recent last, bounded), to
+    /// tell "too late" from "never watched".
+    fired: VecDeque<RequestId>,
 }
 
 const FIRED_MEMORY: usize = 256;
 
-impl State {
-    fn remember_fired(&mut self, id: RequestId) {
-        if self.fired.len() >= FIRED_MEMORY {
-            self.fired.remove(0);
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Callers> {
+        // Callers keep the slots consistent across a panic (no callback runs under the lock).
+        self.callers.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// The slot watching or remembering `id`, with its word. Call with the callers' lock.
+    fn find(&self, id: RequestId) -> Option<(&Slot, u64)> {
+        self.slots.iter().find_map(|slot| {
+            let word = slot.word.load(Ordering::Acquire);
+            (tag(word) != FREE && slot.request_id.load(Ordering::Relaxed) == id.0).then_some((slot, word))
+        })
+    }
+
+    /// Frees the slots whose stop has fired, remembering their ids. Call with the callers' lock.
+    fn reclaim(&self, callers: &mut Callers) {
+        for slot in &self.slots {
+            let word = slot.word.load(Ordering::Acquire);
+            if matches!(tag(word), FIRED | STOPPED) {
+                if callers.fired.len() >= FIRED_MEMORY {
+                    callers.fired.pop_front();
+                }
+                callers.fired.push_back(RequestId(slot.request_id.load(Ordering::Relaxed)));
+                // Only callers move a slot out of FIRED/STOPPED.
+                slot.word.store(freed(word), Ordering::Release);
+            }
         }
-        self.fired.push(id);
+    }
+
+    /// Moves `slot` from `word` (watching) to `next`; fails when the deadline thread fired it first.
+    fn settle(slot: &Slot, word: u64, next: u64) -> bool {
+        slot.word.compare_exchange(word, next, Ordering::AcqRel, Ordering::Acquire).is_ok()
     }
 }
 
@@ -275,47 +356,50 @@ fn run_callback(what: &str, f: impl FnOnce()) {
     }
 }
 
-fn deadline_loop(shared: &Shared, stop_action: &StopFn) {
+/// Stops first, logs after: the log takes the output stream's lock, which another thread may hold.
+fn fire(stop_action: &StopFn, reason: StopReason) {
+    let logged = reason.clone();
+    run_callback("stop action", || stop_action(reason));
+    warn!(reason = ?logged, "fail-safe: stopped the robot");
+}
+
+fn deadline_loop(shared: &Shared, immediate: &mpsc::Receiver<StopReason>, stop_action: &StopFn) {
     // Wake up on time: the default 50 µs timer slack would add up to 50 µs to every firing.
     let _ = rustix::thread::set_current_timer_slack(core::num::NonZeroU64::new(1));
-    let mut state = shared.lock();
     loop {
         let now = MonoTime::now();
-        let mut due: Vec<StopReason> = core::mem::take(&mut state.immediate);
-        let mut i = 0;
-        while let Some(&(request_id, deadline)) = state.watched.get(i) {
-            if deadline <= now {
-                state.watched.swap_remove(i);
-                state.remember_fired(request_id);
-                due.push(StopReason::DeadlineMissed { request_id, deadline, fired_at: now });
-            } else {
-                i += 1;
+        let stopping = shared.stopping.load(Ordering::Acquire);
+        let mut earliest: Option<u64> = None;
+        for slot in &shared.slots {
+            let word = slot.word.load(Ordering::Acquire);
+            if tag(word) != WATCHING {
+                continue;
+            }
+            let deadline = MonoTime::from_nanos(slot.deadline_ns.load(Ordering::Relaxed));
+            let request_id = RequestId(slot.request_id.load(Ordering::Relaxed));
+            if deadline > now && !stopping {
+                earliest = Some(earliest.map_or(deadline.as_nanos(), |e| e.min(deadline.as_nanos())));
+            } else if Shared::settle(slot, word, retagged(word, FIRED)) {
+                // Exactly once: a caller settling this slot at the same time fails its swap.
+                let reason = if deadline <= now {
+                    StopReason::DeadlineMissed { request_id, deadline, fired_at: now }
+                } else {
+                    StopReason::MonitorShutdown { request_id }
+                };
+                fire(stop_action, reason);
             }
         }
-        if state.stopping {
-            for (request_id, _) in state.watched.drain(..) {
-                due.push(StopReason::MonitorShutdown { request_id });
-            }
+        while let Ok(reason) = immediate.try_recv() {
+            fire(stop_action, reason);
         }
-        if !due.is_empty() {
-            drop(state);
-            for reason in due {
-                warn!(?reason, "fail-safe: stopping the robot");
-                run_callback("stop action", || stop_action(reason));
-            }
-            state = shared.lock();
-            continue;
-        }
-        if state.stopping {
+        if stopping {
             return;
         }
-        state = match state.watched.iter().map(|&(_, d)| d).min() {
-            Some(earliest) => {
-                let wait = earliest.remaining();
-                shared.wake.wait_timeout(state, wait).unwrap_or_else(PoisonError::into_inner).0
-            }
-            None => shared.wake.wait(state).unwrap_or_else(PoisonError::into_inner),
-        };
+        // Callers unpark this thread after every change; a wake-up before the park is kept.
+        match earliest {
+            Some(deadline) => std::thread::park_timeout(MonoTime::from_nanos(deadline).remaining()),
+            None => std::thread::park(),
+        }
     }
 }
 
@@ -360,6 +444,7 @@ impl DeadlineMonitor {
             planner: None,
             thread_setup: None,
             realtime: Some(MONITOR_PRIORITY),
+            capacity: DEFAULT_CAPACITY,
         }
     }
 
@@ -368,20 +453,37 @@ impl DeadlineMonitor {
         &self.scheduling
     }
 
+    fn wake_deadline_thread(&self) {
+        if let Some(thread) = &self.deadline_thread {
+            thread.thread().unpark();
+        }
+    }
+
     /// Starts watching deviation `request_id`: unless a usable plan arrives first, the stop
     /// action fires once at `deadline` (at once if it has passed).
     ///
     /// # Errors
-    /// [`MonitorError::DuplicateRequest`] when the id is already watched.
+    /// [`MonitorError::DuplicateRequest`] when the id is already watched;
+    /// [`MonitorError::Full`] when as many deviations as the capacity are in flight.
     pub fn watch(&self, request_id: RequestId, deadline: MonoTime) -> Result<(), MonitorError> {
-        let mut state = self.shared.lock();
-        if state.watched.iter().any(|&(id, _)| id == request_id) {
+        let mut callers = self.shared.lock();
+        self.shared.reclaim(&mut callers);
+        if self.shared.find(request_id).is_some() {
             return Err(MonitorError::DuplicateRequest { id: request_id });
         }
-        state.fired.retain(|&id| id != request_id);
-        state.watched.push((request_id, deadline));
-        drop(state);
-        self.shared.wake.notify_one();
+        callers.fired.retain(|&id| id != request_id);
+        let free = self.shared.slots.iter().find_map(|slot| {
+            let word = slot.word.load(Ordering::Acquire);
+            (tag(word) == FREE).then_some((slot, word))
+        });
+        let Some((slot, word)) = free else {
+            return Err(MonitorError::Full { capacity: self.shared.slots.len() });
+        };
+        slot.request_id.store(request_id.0, Ordering::Relaxed);
+        slot.deadline_ns.store(deadline.as_nanos(), Ordering::Relaxed);
+        slot.word.store(retagged(word, WATCHING), Ordering::Release);
+        drop(callers);
+        self.wake_deadline_thread();
         Ok(())
     }
 
@@ -397,23 +499,23 @@ impl DeadlineMonitor {
     /// deadline settles the deviation; any other answer makes the stop action fire now.
     pub fn plan_arrived(&self, request_id: RequestId, plan: &BackupPlan) -> PlanVerdict {
         let now = MonoTime::now();
-        let mut state = self.shared.lock();
-        let Some(index) = state.watched.iter().position(|&(id, _)| id == request_id) else {
-            return if state.fired.contains(&request_id) { PlanVerdict::TooLate } else { PlanVerdict::NotWatched };
+        let callers = self.shared.lock();
+        let Some((slot, word)) = self.shared.find(request_id) else {
+            return if callers.fired.contains(&request_id) { PlanVerdict::TooLate } else { PlanVerdict::NotWatched };
         };
-        let deadline = state.watched.get(index).map_or(now, |&(_, d)| d);
-        if now >= deadline {
-            // The monitor thread fires it (it may be waking up right now).
+        if tag(word) != WATCHING || now.as_nanos() >= slot.deadline_ns.load(Ordering::Relaxed) {
+            // Fired, or the deadline thread fires it (it may be waking up right now).
             return PlanVerdict::TooLate;
         }
-        state.watched.swap_remove(index);
         if plan.status.is_usable() {
-            return PlanVerdict::Accepted;
+            return if Shared::settle(slot, word, freed(word)) { PlanVerdict::Accepted } else { PlanVerdict::TooLate };
         }
-        state.remember_fired(request_id);
-        state.immediate.push(StopReason::NoValidPlan { request_id, status: plan.status });
-        drop(state);
-        self.shared.wake.notify_one();
+        if !Shared::settle(slot, word, retagged(word, STOPPED)) {
+            return PlanVerdict::TooLate;
+        }
+        let _ = self.shared.immediate.send(StopReason::NoValidPlan { request_id, status: plan.status });
+        drop(callers);
+        self.wake_deadline_thread();
         PlanVerdict::Stopping
     }
 
@@ -421,22 +523,21 @@ impl DeadlineMonitor {
     /// error): the stop action fires now instead of at the deadline. Returns `false` when the
     /// request was not watched (already settled or fired).
     pub fn request_failed(&self, request_id: RequestId, error: impl core::fmt::Display) -> bool {
-        let mut state = self.shared.lock();
-        let Some(index) = state.watched.iter().position(|&(id, _)| id == request_id) else {
+        let callers = self.shared.lock();
+        let Some((slot, word)) = self.shared.find(request_id) else { return false };
+        if tag(word) != WATCHING || !Shared::settle(slot, word, retagged(word, STOPPED)) {
             return false;
-        };
-        state.watched.swap_remove(index);
-        state.remember_fired(request_id);
-        state.immediate.push(StopReason::RequestFailed { request_id, error: error.to_string() });
-        drop(state);
-        self.shared.wake.notify_one();
+        }
+        let _ = self.shared.immediate.send(StopReason::RequestFailed { request_id, error: error.to_string() });
+        drop(callers);
+        self.wake_deadline_thread();
         true
     }
 
     /// How many deviations are watched.
     #[must_use]
     pub fn in_flight(&self) -> usize {
-        self.shared.lock().watched.len()
+        self.shared.slots.iter().filter(|slot| tag(slot.word.load(Ordering::Acquire)) == WATCHING).count()
     }
 
     /// The planner's state from its heartbeat: `Some(true)` alive, `Some(false)` dead, `None`
@@ -455,8 +556,8 @@ impl Drop for DeadlineMonitor {
     /// Stops the threads. Deviations still in flight get [`StopReason::MonitorShutdown`]: a
     /// fail-safe that goes away must not leave the robot moving on a promise.
     fn drop(&mut self) {
-        self.shared.lock().stopping = true;
-        self.shared.wake.notify_all();
+        self.shared.stopping.store(true, Ordering::Release);
+        self.wake_deadline_thread();
         if let Some(thread) = self.deadline_thread.take() {
             let _ = thread.join();
         }
@@ -771,5 +872,82 @@ mod tests {
         assert!(!m.request_failed(RequestId(5), "again"));
         let (reason, _) = rx.recv().unwrap();
         assert!(matches!(reason, StopReason::RequestFailed { request_id: RequestId(5), .. }));
+    }
+
+    #[test]
+    fn fires_while_a_caller_holds_the_callers_lock() {
+        // A caller preempted inside `watch` holds this lock; the firing must not wait for it.
+        let (m, rx) = monitor();
+        m.watch(RequestId(6), MonoTime::after(Duration::from_millis(5))).unwrap();
+        let held = m.shared.lock();
+        let (reason, _) = rx.recv_timeout(Duration::from_secs(10)).expect("fired without the lock");
+        assert_eq!(reason.request_id(), RequestId(6));
+        drop(held);
+    }
+
+    #[test]
+    fn a_full_table_refuses_and_fired_slots_are_reused() {
+        let (tx, rx) = channel();
+        let m = DeadlineMonitor::builder(move |r| {
+            let _ = tx.send(r);
+        })
+        .capacity(2)
+        .start()
+        .unwrap();
+        let later = MonoTime::after(Duration::from_secs(60));
+        m.watch(RequestId(1), MonoTime::after(Duration::from_millis(1))).unwrap();
+        m.watch(RequestId(2), later).unwrap();
+        assert_eq!(rx.recv().unwrap().request_id(), RequestId(1));
+        m.watch(RequestId(3), later).unwrap();
+        assert!(matches!(m.watch(RequestId(4), later), Err(MonitorError::Full { capacity: 2 })));
+        // The reused slot still knows request 1 fired.
+        assert_eq!(m.plan_arrived(RequestId(1), &usable()), PlanVerdict::TooLate);
+        assert_eq!(m.plan_arrived(RequestId(2), &usable()), PlanVerdict::Accepted);
+        m.watch(RequestId(4), later).unwrap();
+        assert_eq!(m.in_flight(), 2);
+    }
+
+    #[test]
+    fn racing_plans_and_deadlines_settle_each_deviation_exactly_once() {
+        let (tx, rx) = channel();
+        let m = DeadlineMonitor::builder(move |r| {
+            let _ = tx.send(r.request_id());
+        })
+        .capacity(64)
+        .start()
+        .unwrap();
+        let verdicts: Vec<(RequestId, PlanVerdict)> = std::thread::scope(|scope| {
+            let m = &m;
+            let handles: Vec<_> = (0..4u64)
+                .map(|t| {
+                    scope.spawn(move || {
+                        (0..300u64)
+                            .map(|k| {
+                                let id = RequestId(t * 1000 + k);
+                                // Deadlines of 0–300 µs, plans answered around them.
+                                m.watch(id, MonoTime::after(Duration::from_micros(k % 7 * 50))).unwrap();
+                                std::thread::sleep(Duration::from_micros(k % 5 * 40));
+                                (id, m.plan_arrived(id, &usable()))
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
+        });
+        drop(m);
+        let mut fired: Vec<RequestId> = rx.iter().collect();
+        fired.sort_unstable_by_key(|id| id.0);
+        let before = fired.len();
+        fired.dedup();
+        assert_eq!(fired.len(), before, "a deviation fired twice");
+        for (id, verdict) in verdicts {
+            let was_fired = fired.binary_search_by_key(&id.0, |f| f.0).is_ok();
+            match verdict {
+                PlanVerdict::Accepted => assert!(!was_fired, "{id} accepted and fired"),
+                PlanVerdict::TooLate => assert!(was_fired, "{id} too late but never fired"),
+                other => panic!("{id}: unexpected {other:?}"),
+            }
+        }
     }
 }

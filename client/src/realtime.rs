@@ -16,7 +16,10 @@ use thread_priority::{
 /// `SCHED_FIFO` priority of the deadline monitor's thread (1..=99 on Linux; above the
 /// service's workers, below the kernel's own threads at 99).
 pub const MONITOR_PRIORITY: u8 = 80;
-/// `SCHED_FIFO` priority of `tandem serve --realtime`'s workers.
+/// `SCHED_FIFO` priority of `tandem load --realtime`'s clients, standing in for the robot's
+/// controller (below the monitor that guards it, above the service it calls).
+pub const CONTROLLER_PRIORITY: u8 = 75;
+/// `SCHED_FIFO` priority of `tandem serve --realtime`'s threads.
 pub const SERVICE_PRIORITY: u8 = 70;
 
 /// How a thread is scheduled.

@@ -31,6 +31,8 @@ use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
 use tracing::{debug, error, info, info_span, warn};
 
+use crate::log_budget::LogBudget;
+
 /// Settings of the daemon.
 #[derive(Debug, Clone)]
 pub struct DaemonOptions {
@@ -59,9 +61,10 @@ pub struct DaemonOptions {
     pub default_planner: Planner,
     /// Iteration budget per request, besides the time budget.
     pub max_iterations: u64,
-    /// Run the planning threads under `SCHED_FIFO` at this priority, so that answers keep
-    /// their margin when every core is busy (a warning where the system refuses). Off by
-    /// default: a real-time planner on every core can starve the rest of the machine.
+    /// Run the daemon's threads (receiving, planning, heartbeat; the calling thread is the
+    /// receiving one) under `SCHED_FIFO` at this priority, so that answers keep their margin
+    /// when every core is busy (a warning where the system refuses). Off by default: a
+    /// real-time planner on every core can starve the rest of the machine.
     pub realtime: Option<u8>,
 }
 
@@ -137,8 +140,11 @@ pub fn serve(
     let publisher = endpoint.heartbeat_publisher()?;
     let mut requests = 0u64;
     let done = AtomicBool::new(false);
+    let client_warnings = LogBudget::default();
     std::thread::scope(|scope| {
         scope.spawn(|| {
+            // A heartbeat late under load would make the robot's monitor call the planner dead.
+            schedule_realtime(options, "heartbeat thread", true);
             while !done.load(Ordering::Relaxed) {
                 if let Err(e) = publisher.publish() {
                     warn!(error = %e, "heartbeat failed");
@@ -147,20 +153,13 @@ pub fn serve(
             }
         });
         for worker in 0..workers {
-            let (queue, answered, failed) = (&queue, &answered, &failed);
+            let (queue, answered, failed, client_warnings) = (&queue, &answered, &failed, &client_warnings);
             scope.spawn(move || {
-                if let Some(priority) = options.realtime {
-                    let scheduling = tandem_client::realtime::make_current_thread_realtime(priority);
-                    match scheduling.warning() {
-                        Some(warning) if worker == 0 => warn!("planning threads: {warning}"),
-                        Some(_) => {}
-                        None => debug!(worker, ?scheduling, "planning thread scheduled"),
-                    }
-                }
+                schedule_realtime(options, "planning threads", worker == 0);
                 // Checked above: the preparation fits the checker.
                 let Ok(mut planners) = Planners::new(checker, prepared, predictor, options) else { return };
                 while let Some(request) = queue.pop() {
-                    let counter = match answer_request(&mut planners, options, request) {
+                    let counter = match answer_request(&mut planners, options, client_warnings, request) {
                         Answer::Sent => &answered,
                         Answer::NotDelivered => &failed,
                         Answer::Panicked => {
@@ -175,6 +174,8 @@ pub fn serve(
                 }
             });
         }
+        // This thread receives: under load a late wake-up here delays every request.
+        schedule_realtime(options, "receiving thread", true);
         loop {
             if stop.load(Ordering::Relaxed) || endpoint.termination_requested() {
                 break;
@@ -204,6 +205,18 @@ pub fn serve(
     info!(requests = summary.requests, answered = summary.answered, "shutting down");
     endpoint.shutdown();
     Ok(summary)
+}
+
+/// Puts the calling thread under `SCHED_FIFO` when the options ask for it; `warn` says whether
+/// this thread reports a refusal (one report per kind of thread).
+fn schedule_realtime(options: &DaemonOptions, what: &str, warn: bool) {
+    let Some(priority) = options.realtime else { return };
+    let scheduling = tandem_client::realtime::make_current_thread_realtime(priority);
+    match scheduling.warning() {
+        Some(warning) if warn => warn!("{what}: {warning}"),
+        Some(_) => {}
+        None => debug!(what, ?scheduling, "thread scheduled"),
+    }
 }
 
 /// Requests waiting for a worker, earliest deadline first.
@@ -277,7 +290,13 @@ enum Answer {
     Panicked,
 }
 
-fn answer_request(planners: &mut Planners<'_>, options: &DaemonOptions, request: IncomingRequest) -> Answer {
+/// Answers one request; `client_warnings` bounds the warnings that bad requests log.
+fn answer_request(
+    planners: &mut Planners<'_>,
+    options: &DaemonOptions,
+    client_warnings: &LogBudget,
+    request: IncomingRequest,
+) -> Answer {
     let id = request.request_id().0;
     let span = info_span!("request", id, planner = tracing::field::Empty, budget_us = tracing::field::Empty);
     let _guard = span.enter();
@@ -298,13 +317,17 @@ fn answer_request(planners: &mut Planners<'_>, options: &DaemonOptions, request:
     }));
     match outcome {
         Ok(Ok(plan)) => {
-            if plan.status == PlanStatus::BadRequest {
-                warn!(reason = ?plan.reason, "bad request");
+            if plan.status == PlanStatus::BadRequest
+                && let Some(left_out) = client_warnings.admit()
+            {
+                warn!(reason = ?plan.reason, left_out, "bad request");
             }
             report(request.respond_plan(&plan))
         }
         Ok(Err(e)) => {
-            warn!(error = %e, "bad request");
+            if let Some(left_out) = client_warnings.admit() {
+                warn!(error = %e, left_out, "bad request");
+            }
             report(request.reject(e.reason()))
         }
         Err(_) => {
@@ -390,7 +413,7 @@ pub fn plan_event(
     tracing::Span::current().record("budget_us", budget.as_micros() as u64);
     if budget < options.min_budget {
         // Refused at once with its own reason: `no_plan` would claim a search that never ran.
-        warn!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
+        debug!(budget_us = budget.as_micros() as u64, "deadline too tight to plan");
         return BackupPlan::without_path(PlanStatus::BadRequest, Some(ErrorReason::DeadlineTooShort));
     }
     tracing::Span::current().record("planner", planner.name());

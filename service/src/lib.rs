@@ -10,6 +10,7 @@ pub mod dataset;
 pub mod eval;
 pub mod fuzz;
 pub mod guidance;
+pub mod log_budget;
 pub mod plot;
 pub mod render;
 pub mod soak;

@@ -65,6 +65,27 @@ impl Tail {
     }
 }
 
+/// Margin-style summary: median and the lower tail, where a margin runs out.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LowerTail {
+    /// 50th percentile.
+    pub p50: f64,
+    /// 1st percentile.
+    pub p1: f64,
+    /// 0.1th percentile.
+    pub p01: f64,
+    /// Smallest value.
+    pub min: f64,
+}
+
+impl LowerTail {
+    /// The lower tail of the finite values; `None` when there are none.
+    pub fn of(values: &[f64]) -> Option<Self> {
+        let v = sorted_finite(values.iter().copied());
+        Some(Self { p50: quantile(&v, 0.5)?, p1: quantile(&v, 0.01)?, p01: quantile(&v, 0.001)?, min: *v.first()? })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -77,5 +98,7 @@ mod tests {
         assert_eq!((q.q1, q.median, q.q3, q.p95), (2.0, 3.0, 4.0, 5.0));
         let t = Tail::of(&(1..=1000).map(f64::from).collect::<Vec<_>>()).unwrap();
         assert_eq!((t.p50, t.p99, t.p999, t.max), (501.0, 990.0, 999.0, 1000.0));
+        let m = LowerTail::of(&(1..=1000).map(f64::from).collect::<Vec<_>>()).unwrap();
+        assert_eq!((m.p50, m.p1, m.p01, m.min), (501.0, 11.0, 2.0, 1.0));
     }
 }

@@ -8,11 +8,12 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
+use tandem_client::realtime::{CONTROLLER_PRIORITY, make_current_thread_realtime};
 use tandem_client::{BackupPlan, Client, ClientError, DeviationEvent, MonoTime, Planner, RequestId};
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
-use tandem_core::stats::Tail;
+use tandem_core::stats::{LowerTail, Tail};
 use tandem_core::system::SystemParams;
 
 #[derive(Debug, clap::Args)]
@@ -43,6 +44,11 @@ pub struct LoadArgs {
     /// Results file (summary and every plan received).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Run the client threads under `SCHED_FIFO`, as a robot's controller would, so that on
+    /// a busy machine the answer margin measured is the service's, not the clients' own
+    /// starvation.
+    #[arg(long)]
+    realtime: bool,
 }
 
 /// `--planner`: `auto` leaves the choice to the service, otherwise a planner's name.
@@ -65,8 +71,16 @@ impl std::str::FromStr for PlannerArg {
 struct Outcome {
     case: usize,
     latency: Option<Duration>,
+    /// Deadline minus arrival of the answer (ms; negative when late).
+    margin_ms: Option<f64>,
     late: bool,
     answer: Result<BackupPlan, String>,
+}
+
+impl Outcome {
+    fn failed(case: usize, error: String) -> Self {
+        Self { case, latency: None, margin_ms: None, late: true, answer: Err(error) }
+    }
 }
 
 pub fn run(args: LoadArgs) -> Result<ExitCode> {
@@ -131,6 +145,12 @@ fn load_cases(args: &LoadArgs) -> Result<(String, SystemParams, Vec<CaseSpec>)> 
 
 /// One client: opens, sends at the rate, collects every answer or its failure.
 fn run_client(index: usize, args: &LoadArgs, cases: &[CaseSpec], deadline: Duration) -> Result<Vec<Outcome>> {
+    if args.realtime {
+        let scheduling = make_current_thread_realtime(CONTROLLER_PRIORITY);
+        if let Some(warning) = scheduling.warning().filter(|_| index == 0) {
+            eprintln!("warning: load clients: {warning}");
+        }
+    }
     let mut client = open_client(&args.service)?;
     let period = Duration::from_secs_f64(1.0 / args.rate);
     let total = (args.seconds * args.rate).round() as usize;
@@ -151,7 +171,7 @@ fn run_client(index: usize, args: &LoadArgs, cases: &[CaseSpec], deadline: Durat
             Ok(id) => {
                 in_flight.insert(id, (case, sent_at, due));
             }
-            Err(e) => outcomes.push(Outcome { case, latency: None, late: true, answer: Err(e) }),
+            Err(e) => outcomes.push(Outcome::failed(case, e)),
         }
         // Collect answers until the next send is due.
         let next = start + period * (k as u32 + 1);
@@ -173,7 +193,7 @@ fn run_client(index: usize, args: &LoadArgs, cases: &[CaseSpec], deadline: Durat
         }
     }
     for (_, (case, _, _)) in in_flight {
-        outcomes.push(Outcome { case, latency: None, late: true, answer: Err("no answer and no timeout".into()) });
+        outcomes.push(Outcome::failed(case, "no answer and no timeout".into()));
     }
     Ok(outcomes)
 }
@@ -205,8 +225,28 @@ fn settle(
     let now = MonoTime::now();
     let latency = now.saturating_duration_since(sent_at);
     match result {
-        Ok(plan) => outcomes.push(Outcome { case, latency: Some(latency), late: now > due, answer: Ok(plan) }),
-        Err(e) => outcomes.push(Outcome { case, latency: None, late: true, answer: Err(e.to_string()) }),
+        Ok(plan) => {
+            let margin_ms = (due.as_nanos() as f64 - now.as_nanos() as f64) / 1e6;
+            outcomes.push(Outcome {
+                case,
+                latency: Some(latency),
+                margin_ms: Some(margin_ms),
+                late: now > due,
+                answer: Ok(plan),
+            });
+        }
+        Err(e) => outcomes.push(Outcome::failed(case, error_kind(&e))),
+    }
+}
+
+/// What went wrong, without the request's id, so that the summary counts kinds of failure.
+fn error_kind(e: &ClientError) -> String {
+    match e {
+        ClientError::TimedOut { .. } => "no answer by the deadline".to_owned(),
+        ClientError::Rejected { reason, .. } => {
+            format!("rejected: {}", reason.map_or_else(|| "no reason given".to_owned(), |r| r.to_string()))
+        }
+        other => other.to_string(),
     }
 }
 
@@ -228,6 +268,9 @@ struct Summary {
     latency_ms: Option<Tail>,
     /// Latency minus the server's own time (ms): the IPC and wake-up share.
     ipc_ms: Option<Tail>,
+    /// How long before its deadline each answer arrived (ms): the service aims for its
+    /// response margin (3 ms by default) when a search uses its whole budget.
+    margin_ms: Option<LowerTail>,
     statuses: BTreeMap<String, u64>,
     /// Why the lost requests got no answer, by error message.
     errors: BTreeMap<String, u64>,
@@ -239,6 +282,7 @@ struct Summary {
 impl Summary {
     fn of(outcomes: &[Outcome]) -> Self {
         let (mut latency, mut ipc) = (Vec::new(), Vec::new());
+        let margins: Vec<f64> = outcomes.iter().filter_map(|o| o.margin_ms).collect();
         let mut statuses: BTreeMap<String, u64> = BTreeMap::new();
         let mut errors: BTreeMap<String, u64> = BTreeMap::new();
         let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
@@ -268,6 +312,7 @@ impl Summary {
             deadline_missed: missed,
             latency_ms: Tail::of(&latency),
             ipc_ms: Tail::of(&ipc),
+            margin_ms: LowerTail::of(&margins),
             statuses,
             errors,
             latency_ms_by_status: by_status.into_iter().filter_map(|(s, v)| Some((s, Tail::of(&v)?))).collect(),
