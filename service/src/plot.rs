@@ -1,6 +1,6 @@
 //! The paper's Fig. 2 as SVG: deviation length against time to a valid plan (log scale,
 //! median with interquartile bars) for plain and guided RRT, and a second panel with the
-//! success rate. Drawn by hand so that it needs no font files to produce.
+//! success rate. Drawn by hand as SVG; its PNG takes its text from the compiled-in font ([`crate::render::rasterize`]).
 
 use crate::eval::{Comparison, PlannerStats};
 use std::fmt::Write;

@@ -67,7 +67,7 @@ pub fn render_svg(plans: &[(&PlanRecord, &Map)], options: &RenderOptions) -> Res
     let mut svg = String::new();
     let _ = writeln!(
         svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, Arial, sans-serif">"#
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, sans-serif">"#
     );
     let _ = writeln!(svg, r##"<rect width="{w}" height="{h}" fill="#ffffff"/>"##);
     for (i, (record, map)) in plans.iter().enumerate() {
@@ -98,11 +98,16 @@ pub fn write_svg(svg: &str, out: &Path) -> Result<(), RenderError> {
     }
 }
 
-/// SVG → PNG bytes.
+/// SVG → PNG bytes, with text in the compiled-in DejaVu Sans whatever fonts the machine has
+/// (every family the pictures name resolves to it).
 pub fn rasterize(svg: &str) -> Result<Vec<u8>, RenderError> {
     use resvg::{tiny_skia, usvg};
     let mut opt = usvg::Options::default();
-    opt.fontdb_mut().load_system_fonts();
+    let fonts = opt.fontdb_mut();
+    fonts.load_font_data(dejavu::sans::regular().to_vec());
+    fonts.set_sans_serif_family("DejaVu Sans");
+    fonts.set_serif_family("DejaVu Sans");
+    fonts.set_monospace_family("DejaVu Sans");
     let tree = usvg::Tree::from_str(svg, &opt).map_err(|e| RenderError::Raster(e.to_string()))?;
     let size = tree.size().to_int_size();
     let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
@@ -300,4 +305,28 @@ fn map_image(map: &Map, center: Point2<f64>, side: f64) -> Option<(String, Map)>
 
 fn xml(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Dark pixels of a PNG with `text` drawn in `family`.
+    fn ink(family: &str, text: &str) -> usize {
+        let svg = format!(
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="200" height="40"><text x="4" y="28" font-family="{family}" font-size="20">{text}</text></svg>"#
+        );
+        let png = rasterize(&svg).unwrap();
+        let image = image::load_from_memory(&png).unwrap().to_rgba8();
+        image.pixels().filter(|p| p.0[3] > 128).count()
+    }
+
+    #[test]
+    fn text_is_drawn_with_the_compiled_in_font_whatever_the_family() {
+        // The generic families the pictures name resolve to DejaVu Sans, with or without system fonts.
+        for family in ["sans-serif", "serif", "monospace", "DejaVu Sans"] {
+            assert!(ink(family, "s (m)") > 50, "{family}: no text drawn");
+        }
+        assert_eq!(ink("sans-serif", ""), 0);
+    }
 }
