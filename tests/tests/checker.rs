@@ -83,3 +83,56 @@ fn at_contact_distance_from_a_wall() {
         }
     }
 }
+
+/// The clearance the fast check certifies (what the motion check steps by) is a true lower
+/// bound: moving every footprint point by less than it — a translation in any direction, or a
+/// turn — stays free under the reference checker. With a 1 mm margin the narrow phase decides
+/// nearly everywhere near walls.
+#[test]
+fn certified_clearance_is_a_lower_bound_on_the_true_one() {
+    let Some(map) = tandem_tests::shared_maps()
+        .and_then(|maps| maps.into_iter().next())
+        .map(|path| tandem_core::map::ros::load(&path).unwrap())
+        .or_else(|| tandem_core::map::generate::generate(1, &Default::default()).ok())
+    else {
+        panic!("no map");
+    };
+    let system = SystemParams::default();
+    let reference = ReferenceChecker::new(&map, system);
+    let free = tandem_core::cases::free_cells(&map);
+    let res = map.resolution();
+    for margin in [0.02, 0.001] {
+        let fast = CollisionChecker::new(&map, &system, &CheckerOptions { safety_margin: margin }).unwrap();
+        let mut runner = TestRunner::new(Config { cases: 8000, failure_persistence: None, ..Config::default() });
+        let strategy =
+            (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, 0.0..1.0f64);
+        let checked = std::cell::Cell::new(0u32);
+        runner
+            .run(&strategy, |(i, dx, dy, theta, phi)| {
+                let c = map.cell_center(free[i].0, free[i].1);
+                let (x, y) = (c.x + dx * 4.0 * res, c.y + dy * 4.0 * res);
+                let Some(clearance) = fast.free_clearance(&Configuration::new(nalgebra::Point2::new(x, y), theta))
+                else {
+                    return Ok(());
+                };
+                let step = 0.999 * clearance;
+                let angle = phi * std::f64::consts::TAU;
+                let (tx, ty) = (x + step * angle.cos(), y + step * angle.sin());
+                prop_assert!(
+                    reference.is_free(tx, ty, theta),
+                    "margin {margin}: ({x}, {y}, {theta}) certified {clearance}, blocked a translation away"
+                );
+                let turn = step / system.reach();
+                for t in [theta + turn, theta - turn] {
+                    prop_assert!(
+                        reference.is_free(x, y, t),
+                        "margin {margin}: ({x}, {y}, {theta}) certified {clearance}, blocked a turn away"
+                    );
+                }
+                checked.set(checked.get() + 1);
+                Ok(())
+            })
+            .unwrap();
+        assert!(checked.get() > 300, "margin {margin}: only {} free configurations", checked.get());
+    }
+}

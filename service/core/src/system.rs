@@ -108,10 +108,30 @@ impl Configuration {
 }
 
 /// Wraps an angle into (−π, π].
+///
+/// Hot: the RRT's nearest-neighbour scan wraps one difference per node. `rem_euclid` is a
+/// software `fmod` on the default x86-64 target (no SSE4.1 rounding either), and took 27 % of
+/// plain RRT's time at the exact model on intel; a multiple of 2π found with an integer cast
+/// costs a few instructions. Angles beyond ±10⁹ rad (never reached from a valid θ0) keep the
+/// exact remainder.
 pub fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
-    let w = a.rem_euclid(TAU);
-    if w > PI { w - TAU } else { w }
+    if a > -PI && a <= PI {
+        return a;
+    }
+    if a.is_nan() || a.abs() >= 1e9 {
+        let w = a.rem_euclid(TAU);
+        return if w > PI { w - TAU } else { w };
+    }
+    let turns = crate::map::floor_to_i64(a / TAU + 0.5) as f64;
+    let w = a - turns * TAU;
+    if w > PI {
+        w - TAU
+    } else if w <= -PI {
+        w + TAU
+    } else {
+        w
+    }
 }
 
 #[cfg(test)]
@@ -127,6 +147,27 @@ mod tests {
     fn validation_names_the_field() {
         let s = SystemParams { table_width: f64::NAN, ..Default::default() };
         assert_eq!(s.validate().unwrap_err().field, "table_width");
+    }
+
+    #[test]
+    fn wrap_angle_agrees_with_the_exact_remainder() {
+        use std::f64::consts::{PI, TAU};
+        let exact = |a: f64| {
+            let w = a.rem_euclid(TAU);
+            if w > PI { w - TAU } else { w }
+        };
+        let mut a = -1e4;
+        while a < 1e4 {
+            let (w, e) = (wrap_angle(a), exact(a));
+            let diff = (w - e).abs();
+            assert!(w > -PI && w <= PI, "{a}: {w}");
+            assert!(diff < 1e-9 || (diff - TAU).abs() < 1e-9, "{a}: {w} vs {e}");
+            a += 0.37;
+        }
+        for a in [PI, -PI, 3.0 * PI, -3.0 * PI, 1e12, -1e12, f64::MAX] {
+            let w = wrap_angle(a);
+            assert!(w > -PI - 1e-12 && w <= PI + 1e-12, "{a}: {w}");
+        }
     }
 
     #[test]

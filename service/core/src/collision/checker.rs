@@ -5,9 +5,10 @@
 //!   point of the cell to the nearest blocking square. Covering circles of the footprint's
 //!   parts turn it into a lower bound on the whole footprint's clearance; when that bound
 //!   exceeds the safety margin the configuration is free, with no further work.
-//! - **narrow** (exact, parry2d): each part, inflated by the margin, is tested against the
+//! - **narrow** (exact): each part, inflated by the margin, is tested against the
 //!   *boundary* blocking cells near it (blocking cells with a free 8-neighbour), found through
-//!   a tile index. Testing only boundary cells is exact once the part's centre lies in a free
+//!   a tile index — discs by distance, the table by the four separating axes of a rectangle
+//!   and a square, in one pass that also yields the clearance the motion check steps by. Testing only boundary cells is exact once the part's centre lies in a free
 //!   cell: a convex part that contains a free point and overlaps a blocking square must overlap
 //!   one that touches a free cell.
 //!
@@ -17,11 +18,9 @@
 //! blocking cell. Touching counts as blocked.
 
 use super::distance::squared_distance_transform;
-use crate::map::Map;
+use crate::map::{Map, floor_to_i64};
 use crate::system::{Configuration, SystemParams};
-use nalgebra::{Isometry2, Point2, Translation2, UnitComplex, Vector2};
-use parry2d_f64::query::details::intersection_test_cuboid_cuboid;
-use parry2d_f64::shape::Cuboid;
+use nalgebra::{Point2, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the fast checker.
@@ -51,8 +50,9 @@ pub enum CheckerError {
     System(#[from] crate::system::SystemError),
 }
 
-/// Inflations (m) the narrow phase tries to certify beyond the margin, largest first.
-const NARROW_LADDER: [f64; 3] = [0.04, 0.015, 0.005];
+/// The largest clearance (m) the narrow phase certifies: it looks no farther (a motion
+/// step of a few centimetres; farther clearances come from the distance field).
+const NARROW_CAP: f64 = 0.04;
 
 /// Cells per tile side of the boundary-cell index.
 const TILE: usize = 8;
@@ -74,8 +74,6 @@ pub struct CollisionChecker {
     tiles: TileIndex,
     /// Circles covering the table: (offset of the centre from the human along θ, radius).
     table_circles: Vec<(f64, f64)>,
-    table_half: Vector2<f64>,
-    table_cuboid: Cuboid,
     /// FNV-1a hash of the padded grid, its placement and the footprint: what a
     /// [`crate::prepared::PreparedMap`] is keyed by, so a preparation of another map or footprint
     /// is refused instead of silently used.
@@ -123,7 +121,6 @@ impl CollisionChecker {
         let mid = 0.5 * system.pivot_distance;
         let table_circles =
             (0..k).map(|i| (mid - 0.5 * system.table_length + (i as f64 + 0.5) * seg, radius)).collect();
-        let table_half = Vector2::new(0.5 * system.table_length + margin, 0.5 * system.table_width + margin);
         let fingerprint = fingerprint(&blocked, width, height, res, origin, system);
         Ok(Self {
             system: *system,
@@ -136,8 +133,6 @@ impl CollisionChecker {
             clearance,
             tiles,
             table_circles,
-            table_half,
-            table_cuboid: Cuboid::new(table_half),
             fingerprint,
         })
     }
@@ -153,8 +148,6 @@ impl CollisionChecker {
         }
         let mut c = self.clone();
         c.margin = margin;
-        c.table_half = Vector2::new(0.5 * self.system.table_length + margin, 0.5 * self.system.table_width + margin);
-        c.table_cuboid = Cuboid::new(c.table_half);
         Ok(c)
     }
 
@@ -195,8 +188,10 @@ impl CollisionChecker {
             return true;
         }
         let (u, h) = (q.heading(), 0.5 * self.res);
-        let reach = hl.hypot(hw) + h * std::f64::consts::SQRT_2;
-        self.tiles.for_each_near(self, center, reach, |c| !rect_meets_square(center, u, hl, hw, c, h))
+        let (ex, ey) = rect_extents(u, hl, hw);
+        // Interiors overlap: a separation below zero (touching is free).
+        self.tiles
+            .for_each_near(self, center, ex + h, ey + h, |c| rect_square_separation(center, u, hl, hw, c, h) >= 0.0)
     }
 
     /// The exact distance between the closed disc of radius `r` at `p` and the nearest
@@ -226,7 +221,7 @@ impl CollisionChecker {
         let mut best = cap;
         // Boundary cells suffice: the segment lies in free cells at its ends, so the nearest
         // blocking square has a free 8-neighbour (the same argument as the narrow phase).
-        self.tiles.for_each_near(self, mid, reach, |c| {
+        self.tiles.for_each_near(self, mid, reach, reach, |c| {
             best = best.min(segment_square_distance(a, b, c, h));
             true
         });
@@ -255,18 +250,11 @@ impl CollisionChecker {
             return Some(c);
         }
         // Near obstacles the distance field's bound is loose (the table's covering circles
-        // overshoot its sides). Certify the largest inflation of a short ladder that is free:
-        // the motion check steps by the certified clearance, so with a 1 mm margin a
-        // configuration 3 cm from a wall costs one step of ~2 cm instead of ten of 2 mm.
-        if !self.narrow_free(q, self.margin) {
-            return None;
-        }
-        let certified = NARROW_LADDER
-            .iter()
-            .copied()
-            .filter(|&inflation| inflation > self.margin && inflation > c)
-            .find(|&inflation| self.narrow_free(q, inflation));
-        Some(certified.unwrap_or(self.margin))
+        // overshoot its sides). The narrow phase certifies the clearance itself, so that with a
+        // 1 mm margin a configuration 3 cm from a wall costs one step of ~3 cm instead of
+        // thirty of 1 mm; one pass over the nearby cells (a ladder of trial inflations took up
+        // to four).
+        self.narrow_clearance(q)
     }
 
     /// A lower bound on the distance between the (uninflated) footprint and any blocking
@@ -303,9 +291,10 @@ impl CollisionChecker {
 
     /// The padded-grid index of the cell containing `p`, if inside the padded grid.
     fn index(&self, p: Point2<f64>) -> Option<usize> {
-        let fx = ((p.x - self.origin.x) / self.res).floor();
-        let fy = ((p.y - self.origin.y) / self.res).floor();
-        // NaN fails both comparisons, so it never indexes.
+        let fx = (p.x - self.origin.x) / self.res;
+        let fy = (p.y - self.origin.y) / self.res;
+        // NaN fails both comparisons, so it never indexes. In range, truncation is the floor
+        // (`f64::floor` is a libm call on the default target: 7 % of an RRT solve).
         if fx >= 0.0 && fy >= 0.0 && fx < self.width as f64 && fy < self.height as f64 {
             Some(fy as usize * self.width + fx as usize)
         } else {
@@ -317,50 +306,73 @@ impl CollisionChecker {
         self.index(p).is_none_or(|i| self.blocked[i])
     }
 
-    /// The exact test of the inflated footprint against nearby boundary cells.
-    fn narrow_free(&self, q: &Configuration, m: f64) -> bool {
+    /// The narrow phase in one pass: `None` when the footprint inflated by the margin meets
+    /// a nearby boundary cell (touching counts), otherwise the largest inflation up to
+    /// [`NARROW_CAP`] that it certifies free — a lower bound on the footprint's clearance,
+    /// above the margin. The motion check steps by it.
+    fn narrow_clearance(&self, q: &Configuration) -> Option<f64> {
         let s = &self.system;
         let (human, robot, table) = (q.human, q.robot(s), q.table_center(s));
         if self.center_blocked(human) || self.center_blocked(robot) || self.center_blocked(table) {
-            return false;
+            return None;
         }
-        let disc_free = |c: Point2<f64>, r: f64| self.point_clearance(c) >= r || self.disc_clear_of_boundary(c, r);
-        if !disc_free(human, s.human_radius + m) || !disc_free(robot, s.robot_radius + m) {
-            return false;
+        let mut c = NARROW_CAP.max(self.margin);
+        for (p, r) in [(human, s.human_radius), (robot, s.robot_radius)] {
+            if self.point_clearance(p) - r < c {
+                c = self.disc_boundary_clearance(p, r, c)?;
+            }
         }
         let dir = q.heading();
-        let table_known_free =
-            self.table_circles.iter().all(|&(offset, r)| self.point_clearance(q.human + offset * dir) >= r + m);
-        table_known_free || self.table_clear_of_boundary(table, q.theta, m)
+        let known = self
+            .table_circles
+            .iter()
+            .fold(f64::INFINITY, |k, &(offset, r)| k.min(self.point_clearance(q.human + offset * dir) - r));
+        if known < c {
+            c = self.table_boundary_clearance(table, dir, c)?;
+        }
+        Some(c)
+    }
+
+    /// The disc's clearance from the boundary cells, up to `limit`; `None` at or below the margin.
+    fn disc_boundary_clearance(&self, p: Point2<f64>, r: f64, limit: f64) -> Option<f64> {
+        let h = 0.5 * self.res;
+        let reach = r + limit + h;
+        let mut best = limit;
+        let free = self.tiles.for_each_near(self, p, reach, reach, |cell| {
+            let dx = ((p.x - cell[0]).abs() - h).max(0.0);
+            let dy = ((p.y - cell[1]).abs() - h).max(0.0);
+            best = best.min(dx.hypot(dy) - r);
+            best > self.margin
+        });
+        free.then_some(best)
+    }
+
+    /// The largest box inflation of the table (heading `u`) that misses every boundary cell,
+    /// up to `limit`; `None` at or below the margin. Per cell it is the largest gap of the
+    /// four separating axes over the rate the inflation closes it (1 on the table's axes,
+    /// |u_x| + |u_y| on the cell's).
+    fn table_boundary_clearance(&self, center: Point2<f64>, u: Vector2<f64>, limit: f64) -> Option<f64> {
+        let h = 0.5 * self.res;
+        let (hl, hw) = (0.5 * self.system.table_length, 0.5 * self.system.table_width);
+        let (ex, ey) = rect_extents(u, hl, hw);
+        let rate = u.x.abs() + u.y.abs();
+        let grow = limit * rate + h;
+        let mut best = limit;
+        let free = self.tiles.for_each_near(self, center, ex + grow, ey + grow, |c| {
+            best = best.min(rect_square_inflation_gap(center, u, hl, hw, c, h));
+            best > self.margin
+        });
+        free.then_some(best)
     }
 
     /// Whether the closed disc misses every boundary cell (touching counts as a hit).
     fn disc_clear_of_boundary(&self, c: Point2<f64>, r: f64) -> bool {
         let h = 0.5 * self.res;
         let reach = r + h;
-        self.tiles.for_each_near(self, c, reach, |cell| {
+        self.tiles.for_each_near(self, c, reach, reach, |cell| {
             let dx = ((c.x - cell[0]).abs() - h).max(0.0);
             let dy = ((c.y - cell[1]).abs() - h).max(0.0);
             dx * dx + dy * dy > r * r
-        })
-    }
-
-    /// Whether the inflated table box misses every boundary cell (parry's exact SAT).
-    fn table_clear_of_boundary(&self, center: Point2<f64>, theta: f64, inflation: f64) -> bool {
-        let h = 0.5 * self.res;
-        let cell = Cuboid::new(Vector2::new(h, h));
-        let inv = UnitComplex::new(-theta);
-        let half = Vector2::new(0.5 * self.system.table_length + inflation, 0.5 * self.system.table_width + inflation);
-        let table = Cuboid::new(half);
-        let reach = half.norm() + h * std::f64::consts::SQRT_2;
-        self.tiles.for_each_near(self, center, reach, |c| {
-            let local = inv * (Vector2::new(c[0], c[1]) - center.coords);
-            // Cheap rejection before SAT: outside the box's axis-aligned bounds in its frame.
-            if local.x.abs() > half.x + 2.0 * h || local.y.abs() > half.y + 2.0 * h {
-                return true;
-            }
-            let pos12 = Isometry2::from_parts(Translation2::from(local), inv);
-            !intersection_test_cuboid_cuboid(&pos12, &table, &cell)
         })
     }
 }
@@ -394,23 +406,24 @@ impl TileIndex {
         Self { tiles_x, tiles_y, start, cells }
     }
 
-    /// Calls `test` on every boundary cell whose centre may lie within `reach` of `c`
-    /// (a square query); stops and returns false as soon as `test` does.
+    /// Calls `test` on every boundary cell whose centre lies within `reach_x` of `c` in x and
+    /// `reach_y` in y (a box query); stops and returns false as soon as `test` does.
     fn for_each_near(
         &self,
         checker: &CollisionChecker,
         c: Point2<f64>,
-        reach: f64,
+        reach_x: f64,
+        reach_y: f64,
         mut test: impl FnMut(&[f64; 2]) -> bool,
     ) -> bool {
         let tile_m = TILE as f64 * checker.res;
-        let lo_x = ((c.x - reach - checker.origin.x) / tile_m).floor().max(0.0) as usize;
-        let lo_y = ((c.y - reach - checker.origin.y) / tile_m).floor().max(0.0) as usize;
-        let hi_x = ((c.x + reach - checker.origin.x) / tile_m).floor();
-        let hi_y = ((c.y + reach - checker.origin.y) / tile_m).floor();
-        if hi_x < 0.0 || hi_y < 0.0 {
+        let tile = |v: f64| floor_to_i64(v / tile_m);
+        let (lo_x, hi_x) = (tile(c.x - reach_x - checker.origin.x), tile(c.x + reach_x - checker.origin.x));
+        let (lo_y, hi_y) = (tile(c.y - reach_y - checker.origin.y), tile(c.y + reach_y - checker.origin.y));
+        if hi_x < 0 || hi_y < 0 {
             return true;
         }
+        let (lo_x, lo_y) = (lo_x.max(0) as usize, lo_y.max(0) as usize);
         let hi_x = (hi_x as usize).min(self.tiles_x.saturating_sub(1));
         let hi_y = (hi_y as usize).min(self.tiles_y.saturating_sub(1));
         for ty in lo_y..=hi_y {
@@ -418,7 +431,7 @@ impl TileIndex {
                 let t = ty * self.tiles_x + tx;
                 let (a, b) = (self.start[t] as usize, self.start[t + 1] as usize);
                 for cell in &self.cells[a..b] {
-                    if (cell[0] - c.x).abs() <= reach && (cell[1] - c.y).abs() <= reach && !test(cell) {
+                    if (cell[0] - c.x).abs() <= reach_x && (cell[1] - c.y).abs() <= reach_y && !test(cell) {
                         return false;
                     }
                 }
@@ -462,19 +475,38 @@ impl Fnv {
 /// Whether the open rectangle (centre `c`, unit axis `u`, half sides `hl` along `u`, `hw`
 /// across) shares an interior point with the closed axis-aligned square of half side `h`
 /// centred at `sq`: positive overlap on all four separating axes.
-fn rect_meets_square(c: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, sq: &[f64; 2], h: f64) -> bool {
+fn rect_square_separation(c: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, sq: &[f64; 2], h: f64) -> f64 {
     let v = Vector2::new(-u.y, u.x);
     let d = Vector2::new(sq[0] - c.x, sq[1] - c.y);
     // Axes of the square (x, y): the rectangle's half extent is hl·|u_i| + hw·|v_i|.
-    let ex = hl * u.x.abs() + hw * v.x.abs();
-    let ey = hl * u.y.abs() + hw * v.y.abs();
-    if d.x.abs() >= ex + h || d.y.abs() >= ey + h {
-        return false;
+    let (ex, ey) = rect_extents(u, hl, hw);
+    let square_axes = (d.x.abs() - ex - h).max(d.y.abs() - ey - h);
+    if square_axes > 0.0 {
+        return square_axes;
     }
     // Axes of the rectangle (u, v): the square's half extent is h·(|a_x| + |a_y|).
     let su = h * (u.x.abs() + u.y.abs());
     let sv = h * (v.x.abs() + v.y.abs());
-    d.dot(&u).abs() < hl + su && d.dot(&v).abs() < hw + sv
+    square_axes.max(d.dot(&u).abs() - hl - su).max(d.dot(&v).abs() - hw - sv)
+}
+
+/// How far the rectangle (centre `c`, heading `u`, half sides `hl`, `hw`) can be inflated
+/// as a box before it touches the closed square of half side `h` at `sq`: the largest gap of
+/// the four separating axes over the rate inflating closes it (< 0: they overlap now).
+fn rect_square_inflation_gap(c: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, sq: &[f64; 2], h: f64) -> f64 {
+    let v = Vector2::new(-u.y, u.x);
+    let d = Vector2::new(sq[0] - c.x, sq[1] - c.y);
+    let (ex, ey) = rect_extents(u, hl, hw);
+    let rate = u.x.abs() + u.y.abs();
+    let su = h * rate;
+    let square_axes = (d.x.abs() - ex - h).max(d.y.abs() - ey - h) / rate;
+    square_axes.max(d.dot(&u).abs() - hl - su).max(d.dot(&v).abs() - hw - su)
+}
+
+/// Half extents in x and y of the rectangle with heading `u` and half sides `hl` (along u)
+/// and `hw`.
+fn rect_extents(u: Vector2<f64>, hl: f64, hw: f64) -> (f64, f64) {
+    (hl * u.x.abs() + hw * u.y.abs(), hl * u.y.abs() + hw * u.x.abs())
 }
 
 /// Distance between the segment `a → b` and the closed square of half side `h` at `sq`.
