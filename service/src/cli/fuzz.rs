@@ -1,7 +1,7 @@
 //! `tandem fuzz`: hostile requests (tandem::fuzz) through a running `tandem serve`; every
 //! one must get a typed answer, and the service must be alive at the end.
 
-use super::{load_map, progress_bar, write_json};
+use super::{load_map, open_client, progress_bar, write_json};
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -264,19 +264,6 @@ impl ClientRun<'_> {
         }
         s.add(request.kind, &outcome);
         bar.inc(1);
-    }
-}
-
-fn open_client(service: &str) -> Result<Client> {
-    let give_up = Instant::now() + Duration::from_secs(10);
-    loop {
-        match Client::builder().service(service).open() {
-            Ok(c) => return Ok(c),
-            Err(ClientError::NoService { .. }) if Instant::now() < give_up => {
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => return Err(e).with_context(|| format!("cannot reach service `{service}`")),
-        }
     }
 }
 

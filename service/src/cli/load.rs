@@ -1,15 +1,15 @@
 //! `tandem load`: clients sending deviation events to a running service at a fixed rate,
 //! recording end-to-end latency, IPC overhead, statuses and deadline misses.
 
-use super::{load_map, write_json};
-use anyhow::{Context, Result, bail};
+use super::{load_map, open_client, write_json};
+use anyhow::{Result, bail};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use tandem_client::realtime::{CONTROLLER_PRIORITY, make_current_thread_realtime};
-use tandem_client::{BackupPlan, Client, ClientError, DeviationEvent, MonoTime, Planner, RequestId};
+use tandem_client::{BackupPlan, ClientError, DeviationEvent, MonoTime, Planner, RequestId};
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
@@ -196,23 +196,6 @@ fn run_client(index: usize, args: &LoadArgs, cases: &[CaseSpec], deadline: Durat
         outcomes.push(Outcome::failed(case, "no answer and no timeout".into()));
     }
     Ok(outcomes)
-}
-
-fn open_client(service: &str) -> Result<Client> {
-    let give_up = Instant::now() + Duration::from_secs(10);
-    loop {
-        match Client::builder().service(service).open() {
-            Ok(c) => return Ok(c),
-            Err(ClientError::NoService { .. }) if Instant::now() < give_up => {
-                std::thread::sleep(Duration::from_millis(50))
-            }
-            Err(e) => {
-                return Err(e).with_context(|| {
-                    format!("cannot reach service `{service}` (is `tandem serve --service {service}` running?)")
-                });
-            }
-        }
-    }
 }
 
 fn settle(

@@ -111,6 +111,26 @@ impl FootprintArgs {
 }
 
 /// Loads a map reference with a message that names it.
+/// A client of `service`, waiting up to 10 s for the service to appear (it may still be
+/// preparing its map).
+fn open_client(service: &str) -> Result<tandem_client::Client> {
+    use tandem_client::{Client, ClientError};
+    let give_up = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        match Client::builder().service(service).open() {
+            Ok(c) => return Ok(c),
+            Err(ClientError::NoService { .. }) if std::time::Instant::now() < give_up => {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!("cannot reach service `{service}` (is `tandem serve --service {service}` running?)")
+                });
+            }
+        }
+    }
+}
+
 fn load_map(map: &MapRef) -> Result<Map> {
     map.load().with_context(|| format!("cannot load map {}", map.label()))
 }
