@@ -67,19 +67,23 @@ fn at_contact_distance_from_a_wall() {
     let system = SystemParams::default();
     let fast = CollisionChecker::new(&map, &system, &CheckerOptions::default()).unwrap();
     let reference = ReferenceChecker::new(&map, system);
-    // Human disc below the wall, robot straight below it, at gaps from −1 cm to +4 cm.
+    // Human disc below the wall, robot straight below it, at gaps from −1 cm to +8 cm, with
+    // the default margin and one beyond the narrow phase's 4 cm reach.
     let down = -std::f64::consts::FRAC_PI_2;
-    for k in -10..=40 {
-        let gap = k as f64 * 0.001;
-        let y = 5.0 - 0.3 - gap;
-        let q = Configuration::new(nalgebra::Point2::new(1.0, y), down);
-        assert!(!fast.is_free(&q) || reference.is_free(1.0, y, down), "gap {gap}");
-        // Free beyond the margin (2 cm) by the fast check, blocked at contact.
-        if gap > 0.0201 {
-            assert!(fast.is_free(&q), "gap {gap} should be free");
-        }
-        if gap < 0.0 {
-            assert!(!reference.is_free(1.0, y, down), "gap {gap} should be blocked");
+    for margin in [0.02, 0.05] {
+        let fast = fast.with_safety_margin(margin).unwrap();
+        for k in -10..=80 {
+            let gap = k as f64 * 0.001;
+            let y = 5.0 - 0.3 - gap;
+            let q = Configuration::new(nalgebra::Point2::new(1.0, y), down);
+            assert!(!fast.is_free(&q) || reference.is_free(1.0, y, down), "gap {gap}");
+            // Free beyond the margin by the fast check, blocked at contact.
+            if gap > margin + 0.0001 {
+                assert!(fast.is_free(&q), "margin {margin}: gap {gap} should be free");
+            }
+            if gap < 0.0 {
+                assert!(!reference.is_free(1.0, y, down), "gap {gap} should be blocked");
+            }
         }
     }
 }

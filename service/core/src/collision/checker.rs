@@ -8,9 +8,10 @@
 //! - **narrow** (exact): each part, inflated by the margin, is tested against the
 //!   *boundary* blocking cells near it (blocking cells with a free 8-neighbour), found through
 //!   a tile index — discs by distance, the table by the four separating axes of a rectangle
-//!   and a square, in one pass that also yields the clearance the motion check steps by. Testing only boundary cells is exact once the part's centre lies in a free
-//!   cell: a convex part that contains a free point and overlaps a blocking square must overlap
-//!   one that touches a free cell.
+//!   and a square, in one pass that also yields the clearance the motion check steps by.
+//!   Testing only boundary cells is exact once the part's centre lies in a free cell: a convex
+//!   part that contains a free point and overlaps a blocking square must overlap one that
+//!   touches a free cell.
 //!
 //! Conservatism: the footprint is inflated by `safety_margin` (default 2 cm) and the table's
 //! inflation is a larger box rather than a rounded one, so the check may call blocked a
@@ -341,8 +342,9 @@ impl CollisionChecker {
         let free = self.tiles.for_each_near(self, p, reach, reach, |cell| {
             let dx = ((p.x - cell[0]).abs() - h).max(0.0);
             let dy = ((p.y - cell[1]).abs() - h).max(0.0);
-            best = best.min(dx.hypot(dy) - r);
-            best > self.margin
+            let clearance = dx.hypot(dy) - r;
+            best = best.min(clearance);
+            clearance > self.margin
         });
         free.then_some(best)
     }
@@ -359,8 +361,9 @@ impl CollisionChecker {
         let grow = limit * rate + h;
         let mut best = limit;
         let free = self.tiles.for_each_near(self, center, ex + grow, ey + grow, |c| {
-            best = best.min(rect_square_inflation_gap(center, u, hl, hw, c, h));
-            best > self.margin
+            let gap = rect_square_inflation_gap(center, u, hl, hw, c, h);
+            best = best.min(gap);
+            gap > self.margin
         });
         free.then_some(best)
     }
