@@ -6,7 +6,7 @@
 //!   `bad_request` at once;
 //! - otherwise the planner gets the time left until `deadline − response_margin` (and no
 //!   more than the client's own budget hint, nor `max_budget`, 10 ms by default); below
-//!   `min_budget` it answers `no_plan` at once;
+//!   `min_budget` it refuses at once (`bad_request`, `deadline_too_short`: no search ran);
 //! - the RRT checks its clock every 16 iterations, so the answer — a plan, `infeasible` or
 //!   `no_plan` — leaves before the deadline: never late, never silent;
 //! - waiting requests are served earliest deadline first, one worker per core.
@@ -42,7 +42,7 @@ pub struct DaemonOptions {
     pub max_clients: usize,
     /// The answer must leave this long before the deadline (IPC and wake-up time).
     pub response_margin: Duration,
-    /// With less planning time than this, answer `no_plan` at once.
+    /// With less planning time than this, refuse at once as `deadline_too_short`.
     pub min_budget: Duration,
     /// Planning time per request is capped at this, whatever the deadline allows. Default
     /// 10 ms (one 100 Hz control cycle): feasible deviations take ≤ 7.5 ms at p95 on every
