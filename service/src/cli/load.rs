@@ -71,15 +71,19 @@ impl std::str::FromStr for PlannerArg {
 struct Outcome {
     case: usize,
     latency: Option<Duration>,
-    /// Deadline minus arrival of the answer (ms; negative when late).
+    /// Deadline minus arrival of the answer (ms; negative when late); `None` without one.
     margin_ms: Option<f64>,
-    late: bool,
     answer: Result<BackupPlan, String>,
 }
 
 impl Outcome {
     fn failed(case: usize, error: String) -> Self {
-        Self { case, latency: None, margin_ms: None, late: true, answer: Err(error) }
+        Self { case, latency: None, margin_ms: None, answer: Err(error) }
+    }
+
+    /// No answer, or one after the deadline.
+    fn late(&self) -> bool {
+        self.margin_ms.is_none_or(|m| m < 0.0)
     }
 }
 
@@ -210,13 +214,7 @@ fn settle(
     match result {
         Ok(plan) => {
             let margin_ms = (due.as_nanos() as f64 - now.as_nanos() as f64) / 1e6;
-            outcomes.push(Outcome {
-                case,
-                latency: Some(latency),
-                margin_ms: Some(margin_ms),
-                late: now > due,
-                answer: Ok(plan),
-            });
+            outcomes.push(Outcome { case, latency: Some(latency), margin_ms: Some(margin_ms), answer: Ok(plan) });
         }
         Err(e) => outcomes.push(Outcome::failed(case, error_kind(&e))),
     }
@@ -271,7 +269,7 @@ impl Summary {
         let mut by_status: BTreeMap<String, Vec<f64>> = BTreeMap::new();
         let (mut answered, mut lost, mut missed) = (0u64, 0u64, 0u64);
         for o in outcomes {
-            missed += u64::from(o.late);
+            missed += u64::from(o.late());
             match (&o.answer, o.latency) {
                 (Ok(plan), Some(l)) => {
                     answered += 1;
