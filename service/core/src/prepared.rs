@@ -77,6 +77,8 @@ const TILE: usize = 64;
 const TABLE_COVER: usize = 8;
 /// Outer inscribed discs of the table.
 const TABLE_INSCRIBED: usize = 5;
+/// Radius of the discs inscribed in the table's corners, relative to the inscribed discs'.
+const CORNER_RADIUS_FRACTION: f64 = 0.3;
 
 /// A set of orientation bins: bit b of word b / 64 is bin b.
 pub type BinMask = [u64; 4];
@@ -256,7 +258,9 @@ pub struct PreparedMap {
     /// (offset along θ, radius) of the inner covering circles (robot, table cover) and the
     /// outer inscribed ones (robot, table inscribed).
     inner_circles: Vec<(f64, f64)>,
-    outer_circles: Vec<(f64, f64)>,
+    /// (offset along θ, offset to its left, |offset|·δ + 10 µm − radius) of the outer
+    /// discs: the robot, the table's inscribed discs and its corner discs.
+    outer_circles: Vec<(f64, f64, f64)>,
     /// Unit vectors of the bin centres.
     units: Vec<Vector2<f64>>,
     /// Half bin width, widened for floating point.
@@ -395,8 +399,14 @@ impl PreparedMap {
         let inner_circles: Vec<(f64, f64)> = std::iter::once((system.pivot_distance, system.robot_radius))
             .chain(cover.iter().map(|&o| (o, cover_r)))
             .collect();
-        let outer_circles: Vec<(f64, f64)> = std::iter::once((system.pivot_distance, system.robot_radius))
-            .chain(inscribed.iter().map(|&o| (o, inscribed_r)))
+        let corner_r = CORNER_RADIUS_FRACTION * inscribed_r;
+        let (corner_a, corner_l) = (0.5 * system.table_length - corner_r, 0.5 * system.table_width - corner_r);
+        let corners = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
+            .map(|(sa, sl): (f64, f64)| (mid + sa * corner_a, sl * corner_l, corner_r));
+        let outer_circles: Vec<(f64, f64, f64)> = std::iter::once((system.pivot_distance, 0.0, system.robot_radius))
+            .chain(inscribed.iter().map(|&o| (o, 0.0, inscribed_r)))
+            .chain(corners)
+            .map(|(a, l, r)| (a, l, a.hypot(l) * delta + 1e-5 - r))
             .collect();
         let units = (0..BINS).map(|b| Vector2::new(bin_center(b).cos(), bin_center(b).sin())).collect();
 
@@ -607,11 +617,25 @@ impl PreparedMap {
     /// Query-time outer test: true when every configuration with the human at `p` and θ in
     /// bin `b` is certainly blocked (an inscribed disc reaches into the blocking set).
     pub fn certainly_blocked_at(&self, p: Point2<f64>, b: usize) -> bool {
+        (0..self.outer_circles.len()).any(|c| self.outer_disc_slack(p, b, c) < 0.0)
+    }
+
+    /// Discs of the query-time outer test ([`Self::outer_disc_slack`]).
+    pub fn outer_discs(&self) -> usize {
+        self.outer_circles.len()
+    }
+
+    /// The query-time outer test of one inscribed disc `c`: negative when it reaches into the
+    /// blocking set for every configuration with the human at `p` and θ in bin `b` (then
+    /// all of them are blocked); otherwise a lower bound L ≥ 0 such that the test also fails
+    /// with the human anywhere within L of `p`, θ in the same bin. (The test reads d(y) +
+    /// |x − y|, an upper bound on the true distance D(x) of the disc's centre x; D(x) ≥
+    /// d(y) − |x − y|, D is 1-Lipschitz and x moves with the human.)
+    pub fn outer_disc_slack(&self, p: Point2<f64>, b: usize, c: usize) -> f64 {
         let u = self.units[b % BINS];
-        self.outer_circles.iter().any(|&(o, r)| {
-            let (d, e) = self.lattice_distance(p + o * u);
-            d + e + o * self.delta + 1e-5 < r
-        })
+        let Some(&(a, l, tolerance)) = self.outer_circles.get(c) else { return f64::INFINITY };
+        let (d, e) = self.lattice_distance(p + a * u + l * Vector2::new(-u.y, u.x));
+        if d + e + tolerance < 0.0 { d + e + tolerance - 1e-12 } else { (d - e + tolerance).max(0.0) }
     }
 
     /// One plane's 64 cells of a tile row for bin `b`: the AND (free grids) or OR (blocked

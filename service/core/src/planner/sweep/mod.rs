@@ -38,24 +38,45 @@
 //! start's robot disc and table exactly unless the masks certify them. A start that is free
 //! but closer than the margin is planned, never refused; the plan then says `below_margin`.
 //!
-//! **Band.** Where the outer set reaches S but no inner plane does, the configurations that
-//! decide are neither certainly free nor certainly blocked. The same inner levels are then
-//! searched again with a 1 mm-margin [`CollisionChecker`] and [`MotionChecker`] for every step
-//! the masks do not certify (restricted to the outer masks' bins), within
-//! [`SweepOptions::max_band_checks`] and the [`Search`]'s deadline and iterations. It either
-//! finds a valid plan or answers `no_plan` — never `infeasible`, which needs the proof.
+//! **Query-time refinement.** Where the masks decide nothing, the same two approximations
+//! are sharpened at the exact human positions (no cell radius, exact lattice rounding;
+//! [`PreparedMap::inner_clearance`]): the inner lattice is searched depth first
+//! ([`depth_first`]) with a step certified where the masks or that bound hold, at the margin
+//! and then at 0.
+//!
+//! **Band.** Where that fails too, the configurations that decide are neither certainly
+//! free nor certainly blocked. The inner lattice is searched depth first again with a 1 mm
+//! margin [`CollisionChecker`] and [`MotionChecker`] for every step nothing certifies
+//! (restricted to the outer masks' bins), within [`SweepOptions::max_band_checks`] and the
+//! [`Search`]'s deadline and iterations. It either finds a valid plan or answers `no_plan` —
+//! never `infeasible`, which needs the proof. After its first [`BAND_PROBE_CHECKS`] steps it
+//! pauses for the query-time outer proof: the outer propagation with the human at the exact
+//! position of each level, which also tests discs inscribed in the table's corners
+//! ([`PreparedMap::outer_disc_slack`]) and only bins from which the end is still reachable
+//! by the masks; a proof ends the solve as `infeasible`, otherwise the band goes on.
+//!
+//! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
+//! --bench core -- sweep`): about half are certified by the masks (~50 µs), a tenth proven by
+//! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1 ms), and
+//! 1–2 % undecided.
 
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
-use crate::collision::{CollisionChecker, MotionChecker, State};
+use crate::collision::{CollisionChecker, State};
 use crate::deviation::Deviation;
 use crate::plan::Plan;
-use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellRef, PreparedMap, bin_center, bin_of};
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellRef, PreparedMap, bin_of};
 use crate::system::Configuration;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
 use tandem_types::Planner;
+
+mod bins;
+mod depth_first;
+
+use bins::*;
+use depth_first::Tier;
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -102,7 +123,8 @@ pub struct SweepCounters {
     pub no_passage: u64,
     /// Proofs that needed the query-time refinement.
     pub refined_no_passage: u64,
-    /// Solves where the masks decided nothing and the band was needed.
+    /// Solves that reached the band (a query-time proof may still end them:
+    /// `refined_no_passage`).
     pub band_needed: u64,
     /// Band resolutions that found a plan.
     pub band_found: u64,
@@ -131,14 +153,10 @@ pub struct Sweep<'a> {
     seg: Vec<[BinMask; 3]>,
     /// Per inner segment: centre and radius of a disc holding the human's positions.
     geo: Vec<(Point2<f64>, f64)>,
-    /// Per inner segment: the mask the last forward pass used.
-    masks: Vec<BinMask>,
     /// Per inner segment and bin: the query-time clearance bound (NaN: not computed yet),
     /// for θ anywhere in the bin and for θ at its centre (a step that keeps its bin).
     clb: Vec<[f64; BINS]>,
     clb_stay: Vec<[f64; BINS]>,
-    /// Per inner segment: the bins a step that keeps its bin may stay on (⊇ `masks`).
-    stays: Vec<BinMask>,
     /// Forward sets R_i per inner level, then the controllable part of them.
     reach: Vec<BinMask>,
     /// Chosen bin per level.
@@ -150,10 +168,18 @@ pub struct Sweep<'a> {
     entries: Vec<CellRef>,
     /// Which inner planes of `seg` this solve has read.
     planes_read: [bool; 3],
-    /// Band: parent bin of a state reached by an exact step, its clearance, and which.
-    parent: Vec<[u8; BINS]>,
+    /// Depth-first search: states entered per level, the next step to try per level on the
+    /// current path, and (band) each state's clearance under the 1 mm checker (NaN: not
+    /// checked, negative: blocked).
+    visited: Vec<BinMask>,
+    cursor: Vec<usize>,
+    /// Per level: the bins from which the end may still be reached ([`Self::goal_side`]);
+    /// empty until a depth-first search of this solve needs it.
+    goal_side: Vec<BinMask>,
     clearance: Vec<[f32; BINS]>,
-    exact: Vec<BinMask>,
+    /// Depth-first search: deepest level reached, and (band) exact steps checked so far.
+    deepest: usize,
+    band_edges: u64,
 }
 
 /// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
@@ -194,6 +220,12 @@ impl Levels {
 /// `no_plan` (too large) and the service's RRT.
 const MAX_LEVELS: usize = 4096;
 
+/// Exact steps the band checks before the query-time proof is tried. Most band plans need
+/// a few hundred; the proof costs about as much as a thousand on a 6 m path. Measured on the
+/// bench's 200 willow deviations (solves in 4 s, two runs): 8 000 / 9 800 with the proof
+/// first, 11 200 / 11 800 after 300 steps, 11 400 / 11 800 after 1 000.
+const BAND_PROBE_CHECKS: u64 = 1000;
+
 impl<'a> Sweep<'a> {
     /// A sweep on `checker` with the masks of `prepared`.
     ///
@@ -226,19 +258,20 @@ impl<'a> Sweep<'a> {
             points: Vec::new(),
             seg: Vec::new(),
             geo: Vec::new(),
-            masks: Vec::new(),
             clb: Vec::new(),
             clb_stay: Vec::new(),
-            stays: Vec::new(),
             reach: Vec::new(),
             bins: Vec::new(),
             boxes: Vec::new(),
             cells: Vec::new(),
             entries: Vec::new(),
             planes_read: [false; 3],
+            visited: Vec::new(),
+            cursor: Vec::new(),
+            goal_side: Vec::new(),
             clearance: Vec::new(),
-            parent: Vec::new(),
-            exact: Vec::new(),
+            deepest: 0,
+            band_edges: 0,
         }
     }
 
@@ -326,10 +359,10 @@ impl<'a> Sweep<'a> {
         let wide = self.prepared().options().wide_clearance.max(margin);
         let mut reach_s = 0.0;
         for (plane, threshold) in [(2usize, wide), (1, margin), (0, 0.0)] {
-            let reached = self.forward(plane, None, &lv);
+            let reached = self.forward(plane, &lv);
             work.iterations += reached as u64;
             if reached == lv.n {
-                self.extract(&lv);
+                self.extract(&lv, plane);
                 // (A plan on the wide plane is wide clear throughout; else the clearance
                 // reads the narrower planes, all read by the passes before this one.)
                 let robot = self.certified_clearance(&lv, threshold, margin, wide, false);
@@ -350,54 +383,79 @@ impl<'a> Sweep<'a> {
             return PlanOutcome::NoPassage { reach_s };
         }
 
-        // The same two propagations with query-time bounds at the exact human positions.
+        // Query-time bounds at the exact human positions, depth first (`depth_first`).
         self.clb.clear();
         self.clb.resize(lv.n, [f64::NAN; BINS]);
         self.clb_stay.clear();
         self.clb_stay.resize(lv.n, [f64::NAN; BINS]);
         for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
-            let reached = self.forward(plane, Some(threshold), &lv);
-            work.iterations += reached as u64;
-            if reached == lv.n {
-                self.extract(&lv);
-                let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
-                work.min_clearance = robot.min(work.human_clearance);
-                self.counters.refined += 1;
-                return PlanOutcome::Found(self.plan(deviation, &lv));
-            }
-            if plane == 0 {
-                reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
+            match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, work) {
+                Ok(()) => {
+                    let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
+                    work.min_clearance = robot.min(work.human_clearance);
+                    self.counters.refined += 1;
+                    return PlanOutcome::Found(self.plan(deviation, &lv));
+                }
+                Err(end) if end.reason == NoPlanReason::TimeBudget => {
+                    return PlanOutcome::NoPlan { reason: end.reason };
+                }
+                Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
             }
         }
-        let (outer_iterations, proven) = self.outer(deviation, k, true, None);
-        work.iterations += outer_iterations;
-        if proven {
-            self.counters.no_passage += 1;
-            self.counters.refined_no_passage += 1;
-            return PlanOutcome::NoPassage { reach_s };
-        }
-
+        // The band: a short exact search first (most band plans need a few hundred checks),
+        // then the query-time proof (its cost grows with the reachable bins, ~1 ms on 6 m),
+        // then the rest of the band's budget.
         self.counters.band_needed += 1;
         if !self.options.resolve_band {
-            return PlanOutcome::NoPlan { reason: NoPlanReason::Undecided };
+            return self
+                .refined_proof(deviation, k, reach_s, work)
+                .unwrap_or(PlanOutcome::NoPlan { reason: NoPlanReason::Undecided });
         }
         work.band_used = true;
-        match self.band(deviation, &lv, search, work) {
-            Ok(()) => {
-                self.counters.band_found += 1;
-                // The 1 mm checker certifies a positive clearance between samples, no more.
-                work.min_clearance = 0.0f64.min(work.human_clearance);
-                PlanOutcome::Found(self.plan(deviation, &lv))
-            }
-            Err(reason) => {
-                if reason == NoPlanReason::Undecided {
-                    self.counters.band_undecided += 1;
-                } else {
-                    self.counters.band_budget += 1;
-                }
-                PlanOutcome::NoPlan { reason }
-            }
+        let probe = self.options.max_band_checks.min(BAND_PROBE_CHECKS);
+        let tier = Tier::Exact { checks: probe, resume: false };
+        let mut ended = match self.depth_first(deviation, &lv, tier, search, work) {
+            Ok(()) => return self.band_plan(deviation, &lv, work),
+            Err(end) => end.reason,
+        };
+        if ended != NoPlanReason::TimeBudget
+            && let Some(proof) = self.refined_proof(deviation, k, reach_s, work)
+        {
+            return proof;
         }
+        if ended == NoPlanReason::IterationBudget && probe < self.options.max_band_checks {
+            let tier = Tier::Exact { checks: self.options.max_band_checks, resume: true };
+            ended = match self.depth_first(deviation, &lv, tier, search, work) {
+                Ok(()) => return self.band_plan(deviation, &lv, work),
+                Err(end) => end.reason,
+            };
+        }
+        if ended == NoPlanReason::Undecided {
+            self.counters.band_undecided += 1;
+        } else {
+            self.counters.band_budget += 1;
+        }
+        PlanOutcome::NoPlan { reason: ended }
+    }
+
+    /// The outer propagation with the query-time test at the exact human positions: a proof
+    /// of no passage, or `None`.
+    fn refined_proof(&mut self, deviation: &Deviation, k: f64, reach_s: f64, work: &mut Work) -> Option<PlanOutcome> {
+        let (outer_iterations, proven) = self.outer(deviation, k, true, None);
+        work.iterations += outer_iterations;
+        proven.then(|| {
+            self.counters.no_passage += 1;
+            self.counters.refined_no_passage += 1;
+            PlanOutcome::NoPassage { reach_s }
+        })
+    }
+
+    /// The plan the band found (in `bins`).
+    fn band_plan(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> PlanOutcome {
+        self.counters.band_found += 1;
+        // The 1 mm checker certifies a positive clearance between samples, no more.
+        work.min_clearance = 0.0f64.min(work.human_clearance);
+        PlanOutcome::Found(self.plan(deviation, lv))
     }
 
     /// Checks the human's disc along every piece of the path exactly, and ANDs each inner
@@ -471,6 +529,7 @@ impl<'a> Sweep<'a> {
         self.seg.clear();
         self.seg.resize(lv.n, [[0; 4]; 3]);
         self.planes_read = [false; 3];
+        self.goal_side.clear();
         Ok(())
     }
 
@@ -508,29 +567,14 @@ impl<'a> Sweep<'a> {
 
     /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
     /// reached (n: the goal).
-    /// With `refined = Some(τ)`, a bin is also certified where the query-time bound at the
-    /// segment's exact human positions exceeds τ.
-    fn forward(&mut self, plane: usize, refined: Option<f64>, lv: &Levels) -> usize {
+    fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
         self.plane(plane);
         self.reach.clear();
         self.reach.resize(lv.n + 1, [0; 4]);
-        self.masks.clear();
-        self.masks.resize(lv.n, [0; 4]);
-        self.stays.clear();
-        self.stays.resize(lv.n, [0; 4]);
         self.reach[0] = single(lv.b0);
         for i in 0..lv.n {
-            let mut mask = self.seg[i][plane];
-            let mut stay = mask;
-            if let Some(tau) = refined {
-                mask = or(mask, self.refined_bits(i, andnot(self.candidates(i, lv), mask), tau, true));
-                if i > 0 {
-                    stay = or(mask, self.refined_bits(i, andnot(self.reach[i], mask), tau, false));
-                }
-            }
-            self.masks[i] = mask;
-            self.stays[i] = stay;
-            let next = if i == 0 { start_set(lv, mask) } else { step(self.reach[i], lv.m, mask, stay) };
+            let mask = self.seg[i][plane];
+            let next = if i == 0 { start_set(lv, mask) } else { step(self.reach[i], lv.m, mask, mask) };
             if is_empty(next) {
                 return i;
             }
@@ -539,45 +583,18 @@ impl<'a> Sweep<'a> {
         lv.n
     }
 
-    /// The bins a step of segment i may sweep from the states reached at level i.
-    fn candidates(&self, i: usize, lv: &Levels) -> BinMask {
-        if i == 0 { grow(single(lv.b0), lv.m + 1) } else { grow(self.reach[i], lv.m) }
-    }
-
-    /// The bins of `candidates` whose query-time bound on segment i exceeds `tau` (cached).
-    fn refined_bits(&mut self, i: usize, candidates: BinMask, tau: f64, whole_bin: bool) -> BinMask {
-        let prepared = match &self.prepared {
-            Prepared::Borrowed(p) => *p,
-            Prepared::Shared(p) => &**p,
-        };
-        let (centre, rho) = self.geo[i];
-        let mut m = [0; 4];
-        for b in bits(candidates) {
-            let cache = if whole_bin { &mut self.clb[i][b] } else { &mut self.clb_stay[i][b] };
-            let mut c = *cache;
-            if c.is_nan() {
-                c = prepared.inner_clearance(centre, rho, b, whole_bin);
-                *cache = c;
-            }
-            if c > tau {
-                m = set(m, b);
-            }
-        }
-        m
-    }
-
     /// From the forward sets of `plane`: the controllable states, then a greedy walk from the
     /// start that keeps its bin whenever that still reaches S. Fills `bins`.
-    fn extract(&mut self, lv: &Levels) {
+    fn extract(&mut self, lv: &Levels, plane: usize) {
         // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
         for i in (1..lv.n).rev() {
-            let back = step(self.reach[i + 1], lv.m, self.masks[i], self.stays[i]);
+            let back = step(self.reach[i + 1], lv.m, self.seg[i][plane], self.seg[i][plane]);
             self.reach[i] = and(self.reach[i], back);
         }
         self.bins.clear();
         self.bins.push(lv.b0);
         // Level 1: the start's successors, nearest to θ0 first.
-        let first = and(self.reach[1], start_set(lv, self.masks[0]));
+        let first = and(self.reach[1], start_set(lv, self.seg[0][plane]));
         let mut best = lv.b0;
         let mut best_cost = f64::INFINITY;
         for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
@@ -590,7 +607,7 @@ impl<'a> Sweep<'a> {
         self.bins.push(best);
         for i in 1..lv.n {
             let here = self.bins[i];
-            let next = and(step(single(here), lv.m, self.masks[i], self.stays[i]), self.reach[i + 1]);
+            let next = and(step(single(here), lv.m, self.seg[i][plane], self.seg[i][plane]), self.reach[i + 1]);
             let mut chosen = here;
             'search: for d in 0..=lv.m as i64 {
                 for sign in [1i64, -1] {
@@ -638,7 +655,10 @@ impl<'a> Sweep<'a> {
 
     /// The outer propagation; returns its levels and whether it proved infeasibility.
     /// With `refined`, bins are also removed where the query-time test at the exact human
-    /// position proves them blocked.
+    /// position proves them blocked. That test costs six distance lookups a bin, so (unless
+    /// a trace is drawn) it runs only on bins from which the end is still reachable by the
+    /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
+    /// of a valid plan at s_i lies in both sets, so the proof stays sound.
     fn outer(
         &self,
         deviation: &Deviation,
@@ -655,10 +675,36 @@ impl<'a> Sweep<'a> {
         let n = (x.ceil() as usize).max(1);
         let ds = length / n as f64;
         let prepared = self.prepared();
+        let level = |i: usize| {
+            let p = path.point_at(if i == n { length } else { i as f64 * ds });
+            let (cx, cy) = prepared.cell_of(p);
+            (p, prepared.masks(cx, cy).0)
+        };
+        let backward = refined && trace.is_none();
+        let mut levels: Vec<(Point2<f64>, &crate::prepared::CellMasks, BinMask)> = Vec::new();
+        if backward {
+            levels.extend((0..=n).map(|i| {
+                let (p, masks) = level(i);
+                (p, masks, masks.maybe_free)
+            }));
+            for i in (0..n).rev() {
+                levels[i].2 = and(levels[i].2, grow1(levels[i + 1].2));
+            }
+        }
+        let at = |i: usize| {
+            if backward {
+                levels[i]
+            } else {
+                let (p, masks) = level(i);
+                (p, masks, masks.maybe_free)
+            }
+        };
+        let discs = if refined { prepared.outer_discs() } else { 0 };
+        let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
+        let mut tested = vec![0usize; BINS * discs];
         let (b0, _) = bin_of(deviation.theta0());
-        let (cx, cy) = prepared.cell_of(path.start());
-        let masks = prepared.masks(cx, cy).0;
-        let mut r = and(single(b0), masks.maybe_free);
+        let (_, masks, allowed) = at(0);
+        let mut r = and(single(b0), allowed);
         if let Some(t) = trace.as_deref_mut() {
             t.push(OuterLevel { s: 0.0, cell: *masks, reach: r });
         }
@@ -667,165 +713,34 @@ impl<'a> Sweep<'a> {
             return (0, false);
         }
         for i in 1..=n {
-            let s = if i == n { length } else { i as f64 * ds };
-            let p = path.point_at(s);
-            let (cx, cy) = prepared.cell_of(p);
-            let masks = prepared.masks(cx, cy).0;
-            r = and(grow1(r), masks.maybe_free);
+            let (p, masks, allowed) = at(i);
+            r = and(grow1(r), allowed);
             if refined {
+                // A disc tested at level j with slack L cannot block while the human has
+                // moved less than L since (at most ds a level): no need to test it again.
                 for b in bits(r) {
-                    if prepared.certainly_blocked_at(p, b) {
-                        r[b / 64] &= !(1 << (b % 64));
+                    for c in 0..discs {
+                        let k = b * discs + c;
+                        if slack[k] - (i - tested[k]) as f64 * ds > 0.0 {
+                            continue;
+                        }
+                        let l = prepared.outer_disc_slack(p, b, c);
+                        (slack[k], tested[k]) = (l, i);
+                        if l < 0.0 {
+                            r[b / 64] &= !(1 << (b % 64));
+                            break;
+                        }
                     }
                 }
             }
             if let Some(t) = trace.as_deref_mut() {
-                t.push(OuterLevel { s, cell: *masks, reach: r });
+                t.push(OuterLevel { s: if i == n { length } else { i as f64 * ds }, cell: *masks, reach: r });
             }
             if is_empty(r) {
                 return (i as u64, true);
             }
         }
         (n as u64, false)
-    }
-
-    /// The band: the inner levels again, with exact 1 mm-margin motion checks for the steps
-    /// the exact plane's masks do not certify. Ok fills `bins`.
-    fn band(
-        &mut self,
-        deviation: &Deviation,
-        lv: &Levels,
-        search: &Search,
-        work: &mut Work,
-    ) -> Result<(), NoPlanReason> {
-        self.plane(0);
-        // Not borrowed from `self`: the band mutates its buffers while it reads the map.
-        let shared;
-        let prepared: &PreparedMap = match &self.prepared {
-            Prepared::Borrowed(p) => p,
-            Prepared::Shared(p) => {
-                shared = Arc::clone(p);
-                &shared
-            }
-        };
-        let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
-        let n = lv.n;
-        self.reach.clear();
-        self.reach.resize(n + 1, [0; 4]);
-        self.exact.clear();
-        self.exact.resize(n + 1, [0; 4]);
-        self.parent.resize(n + 1, [0; BINS]);
-        self.clearance.resize(n + 1, [f32::NAN; BINS]);
-        self.masks.resize(n, [0; 4]);
-        self.stays.resize(n, [0; 4]);
-        let budget = self.options.max_band_checks.min(search.max_iterations);
-        let mut edges = 0u64;
-        let result = (|| {
-            let start = State::new(0.0, deviation.theta0());
-            let Some(c0) = motion.state_clearance(start) else { return Err(NoPlanReason::Undecided) };
-            self.reach[0] = single(lv.b0);
-            for i in 0..n {
-                self.clearance[i + 1] = [f32::NAN; BINS];
-                let tile = self.seg[i][0];
-                let mask = or(tile, self.refined_bits(i, andnot(self.candidates(i, lv), tile), 0.0, true));
-                let stay =
-                    if i > 0 { or(mask, self.refined_bits(i, andnot(self.reach[i], mask), 0.0, false)) } else { mask };
-                self.masks[i] = mask;
-                self.stays[i] = stay;
-                let (s0, s1) = (lv.s(i), lv.s(i + 1));
-                let cell = prepared.cell_of(self.points[i + 1]);
-                let maybe = prepared.masks(cell.0, cell.1).0.maybe_free;
-                let (certified, candidates) = if i == 0 {
-                    let c = start_set(lv, mask);
-                    (c, and(start_range(lv), maybe))
-                } else {
-                    (step(self.reach[i], lv.m, mask, stay), and(grow(self.reach[i], lv.m), maybe))
-                };
-                let mut found = certified;
-                for b in bits(andnot(candidates, certified)) {
-                    if edges >= budget {
-                        return Err(NoPlanReason::IterationBudget);
-                    }
-                    if edges.is_multiple_of(16) && Instant::now() >= search.deadline {
-                        return Err(NoPlanReason::TimeBudget);
-                    }
-                    let to_theta =
-                        |from_bin: usize, from_theta: f64| from_theta + signed(b, from_bin) as f64 * BIN_WIDTH;
-                    if i == 0 {
-                        edges += 1;
-                        let to = State::new(s1, to_theta(lv.b0, deviation.theta0() - lv.f));
-                        if let Some(c) = motion.motion_free(start, c0, to) {
-                            (found, self.exact[1]) = (set(found, b), set(self.exact[1], b));
-                            self.parent[1][b] = lv.b0 as u8;
-                            self.clearance[1][b] = c as f32;
-                        }
-                        continue;
-                    }
-                    // Quick reject: the destination itself.
-                    edges += 1;
-                    if motion.state_clearance(State::new(s1, bin_center(b))).is_none() {
-                        continue;
-                    }
-                    'parents: for d in 0..=lv.m as i64 {
-                        for sign in [1i64, -1] {
-                            if d == 0 && sign < 0 {
-                                continue;
-                            }
-                            let a = wrap_bin(b as i64 - sign * d);
-                            if !has(self.reach[i], a) {
-                                continue;
-                            }
-                            let from = State::new(s0, bin_center(a));
-                            let mut ca = self.clearance[i][a];
-                            if ca.is_nan() {
-                                ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
-                                self.clearance[i][a] = ca;
-                            }
-                            if ca < 0.0 {
-                                continue;
-                            }
-                            edges += 1;
-                            let to = State::new(s1, to_theta(a, bin_center(a)));
-                            if let Some(c) = motion.motion_free(from, f64::from(ca), to) {
-                                (found, self.exact[i + 1]) = (set(found, b), set(self.exact[i + 1], b));
-                                self.parent[i + 1][b] = a as u8;
-                                self.clearance[i + 1][b] = c as f32;
-                                break 'parents;
-                            }
-                        }
-                    }
-                }
-                if is_empty(found) {
-                    return Err(NoPlanReason::Undecided);
-                }
-                self.reach[i + 1] = found;
-            }
-            Ok(())
-        })();
-        work.iterations += edges;
-        work.band_checks = motion.checks;
-        work.checks += motion.checks;
-        result?;
-        // Walk back from the end state nearest (in bins) to the start's.
-        let end = bits(self.reach[n]).min_by_key(|&b| signed(b, lv.b0).unsigned_abs()).unwrap_or(lv.b0);
-        self.bins.clear();
-        self.bins.resize(n + 1, lv.b0);
-        self.bins[n] = end;
-        for i in (1..n).rev() {
-            let b = self.bins[i + 1];
-            self.bins[i] = if has(self.exact[i + 1], b) {
-                usize::from(self.parent[i + 1][b])
-            } else {
-                let from = and(step(single(b), lv.m, self.masks[i], self.stays[i]), self.reach[i]);
-                (0..=lv.m as i64)
-                    .flat_map(|d| [d, -d])
-                    .map(|d| wrap_bin(b as i64 + d))
-                    .find(|&a| has(from, a))
-                    .unwrap_or(b)
-            };
-        }
-        self.bins[0] = lv.b0;
-        Ok(())
     }
 
     /// The plan through `bins`: unwrapped θ from θ0, equal steps merged.
@@ -975,71 +890,6 @@ fn inner_levels(length: f64, k: f64, theta0: f64) -> Option<Levels> {
     Some(Levels { n, ds, length, m: m.min(BINS / 4), turn, b0, f })
 }
 
-// --- bin sets --------------------------------------------------------------------------------
-
-fn single(b: usize) -> BinMask {
-    set([0; 4], b)
-}
-fn set(mut m: BinMask, b: usize) -> BinMask {
-    m[(b / 64) & 3] |= 1 << (b % 64);
-    m
-}
-fn has(m: BinMask, b: usize) -> bool {
-    m[(b / 64) & 3] >> (b % 64) & 1 == 1
-}
-fn and(a: BinMask, b: BinMask) -> BinMask {
-    [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
-}
-fn or(a: BinMask, b: BinMask) -> BinMask {
-    [a[0] | b[0], a[1] | b[1], a[2] | b[2], a[3] | b[3]]
-}
-fn andnot(a: BinMask, b: BinMask) -> BinMask {
-    [a[0] & !b[0], a[1] & !b[1], a[2] & !b[2], a[3] & !b[3]]
-}
-fn is_empty(m: BinMask) -> bool {
-    (m[0] | m[1] | m[2] | m[3]) == 0
-}
-/// Every bin next to a bin of `m` (the circle wraps).
-fn grow1(m: BinMask) -> BinMask {
-    let up = [m[0] << 1 | m[3] >> 63, m[1] << 1 | m[0] >> 63, m[2] << 1 | m[1] >> 63, m[3] << 1 | m[2] >> 63];
-    let down = [m[0] >> 1 | m[1] << 63, m[1] >> 1 | m[2] << 63, m[2] >> 1 | m[3] << 63, m[3] >> 1 | m[0] << 63];
-    [m[0] | up[0] | down[0], m[1] | up[1] | down[1], m[2] | up[2] | down[2], m[3] | up[3] | down[3]]
-}
-fn grow(mut m: BinMask, steps: usize) -> BinMask {
-    for _ in 0..steps {
-        m = grow1(m);
-    }
-    m
-}
-/// Bins reachable from `from ∩ within` by up to `steps` single-bin moves that stay in `within`.
-fn dilate_within(from: BinMask, steps: usize, within: BinMask) -> BinMask {
-    let mut m = and(from, within);
-    for _ in 0..steps {
-        m = and(grow1(m), within);
-    }
-    m
-}
-/// One level step: moves of up to `steps` bins through bins of `turn` (every swept bin
-/// certified for its whole width), or staying on a bin of `stay` (certified at its centre).
-fn step(from: BinMask, steps: usize, turn: BinMask, stay: BinMask) -> BinMask {
-    or(dilate_within(from, steps, turn), and(from, stay))
-}
-fn wrap_bin(b: i64) -> usize {
-    b.rem_euclid(BINS as i64) as usize
-}
-/// The signed circular difference b − a in bins, in [−128, 128).
-fn signed(b: usize, a: usize) -> i64 {
-    (b as i64 - a as i64 + BINS as i64 / 2).rem_euclid(BINS as i64) - BINS as i64 / 2
-}
-/// The bins swept from bin a to bin b the short way, both included.
-fn sweep_range(a: usize, b: usize) -> BinMask {
-    let d = signed(b, a);
-    let mut m = single(a);
-    for t in 1..=d.unsigned_abs() {
-        m = set(m, wrap_bin(a as i64 + d.signum() * t as i64));
-    }
-    m
-}
 /// The level-1 bins a step from θ0 may reach within the turn-rate bound.
 fn start_range(lv: &Levels) -> BinMask {
     let mut m = [0; 4];
@@ -1061,34 +911,10 @@ fn start_set(lv: &Levels, mask: BinMask) -> BinMask {
     }
     m
 }
-/// The bins of `m`, ascending.
-fn bits(m: BinMask) -> impl Iterator<Item = usize> {
-    (0..4).flat_map(move |w| {
-        let mut word = m[w];
-        std::iter::from_fn(move || {
-            if word == 0 {
-                return None;
-            }
-            let t = word.trailing_zeros() as usize;
-            word &= word - 1;
-            Some(w * 64 + t)
-        })
-    })
-}
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bin_sets_wrap_around() {
-        assert_eq!(grow1(single(0)), set(set(single(0), 1), 255));
-        assert_eq!(signed(1, 255), 2);
-        assert_eq!(signed(255, 1), -2);
-        assert_eq!(sweep_range(254, 1), set(set(set(single(254), 255), 0), 1));
-        assert_eq!(dilate_within(single(10), 3, set(set(single(10), 11), 13)), set(single(10), 11));
-        assert_eq!(bits(set(single(3), 200)).collect::<Vec<_>>(), vec![3, 200]);
-    }
 
     #[test]
     fn levels_turn_one_bin_within_the_bound() {
