@@ -1,6 +1,6 @@
-//! Depth-first search over the inner lattice, for the two stages whose steps cost real work
-//! to certify: the query-time refinement (a bound of up to nine distance lookups per bin)
-//! and the band (exact motion checks).
+//! Depth-first search over the inner lattice, for the stages whose steps cost real work to
+//! certify: the query-time refinement (a bound of up to nine distance lookups per bin) and
+//! the band (exact motion checks).
 //!
 //! Why depth first: the forward sets of [`Sweep::forward`] hold every reachable state of
 //! every level, which is free where the cell masks decide (a few word operations a level)
@@ -9,27 +9,38 @@
 //! backs out of, and each state is entered at most once, so it never does more work than
 //! the forward sets would. Where no plan exists it visits every reachable state once, as
 //! they would.
+//!
+//! **Resolution.** States are orientations θ_f = −π + (f + ½)·w/r on a lattice `r` times
+//! finer than the bins (r = 1: the bin centres), at the inner levels; a step turns by at
+//! most r·m lattice steps, i.e. m bins, and the start is θ0 itself. The band searches at
+//! r = 1 first and, where that lattice has no plan, at [`FINE_RESOLUTION`]: a narrow passage
+//! may leave no bin centre free at some level (at 2.2 m a bin is 5.4 cm of the robot's
+//! travel) while an orientation between them is.
 
-use super::bins::{and, grow1, has, set, signed, sweep_range, wrap_bin};
+use super::bins::{and, grow1, has, sweep_range};
 use super::{Levels, Sweep, Work};
 use crate::collision::{MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::planner::{NoPlanReason, Search};
-use crate::prepared::{BIN_WIDTH, BINS, PreparedMap, bin_center};
+use crate::prepared::{BIN_WIDTH, BINS, PreparedMap};
+use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
 use std::time::Instant;
+
+/// Lattice steps per bin of the band's second, finer search.
+pub(super) const FINE_RESOLUTION: usize = 4;
 
 /// What certifies a step of the inner lattice.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum Tier {
     /// Every swept bin set in inner plane `plane` of the segment's cells, or its query-time
-    /// bound at the segment's exact human positions above `tau`.
+    /// bound at the segment's exact human positions above `tau` (bin centres, r = 1).
     Bound { plane: usize, tau: f64 },
     /// As `Bound { plane: 0, tau: 0.0 }`, else an exact motion check with the preparation's
-    /// 1 mm checker (the band), on bins the outer masks leave open, until `checks` of them
-    /// were made; with `resume`, it goes on where the last `Exact` search of this solve
-    /// stopped on that budget.
-    Exact { checks: u64, resume: bool },
+    /// 1 mm checker (the band), on the lattice of `resolution` steps per bin, until `checks`
+    /// exact steps were made; with `resume`, it goes on where the last `Exact` search of this
+    /// solve stopped on that budget (same resolution).
+    Exact { checks: u64, resume: bool, resolution: usize },
 }
 
 /// Why a depth-first search ended without a plan, and how far it got.
@@ -43,9 +54,50 @@ pub(super) struct DeadEnd {
 /// Search effort: expansions between two deadline checks.
 const DEADLINE_EVERY: u64 = 16;
 
+/// A lattice of orientations `r` times finer than the bins, and where θ0 lies on it.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Grid {
+    /// Lattice steps per bin.
+    pub r: usize,
+    /// The lattice cell holding θ0, and θ0's offset from its centre (rad).
+    pub f0: usize,
+    pub offset: f64,
+}
+
+impl Grid {
+    pub(super) fn new(r: usize, theta0: f64) -> Self {
+        let step = BIN_WIDTH / r as f64;
+        let local = (theta0 + PI).rem_euclid(TAU) / step;
+        let f0 = (local.floor().max(0.0) as usize).min(BINS * r - 1);
+        Self { r, f0, offset: (local - f0 as f64 - 0.5) * step }
+    }
+    fn states(&self) -> usize {
+        BINS * self.r
+    }
+    /// Width of one lattice step (rad).
+    pub(super) fn step(&self) -> f64 {
+        BIN_WIDTH / self.r as f64
+    }
+    fn theta(&self, f: usize) -> f64 {
+        -PI + (f as f64 + 0.5) * self.step()
+    }
+    /// The bin of lattice state f.
+    fn bin(&self, f: usize) -> usize {
+        f / self.r
+    }
+    fn wrap(&self, f: i64) -> usize {
+        f.rem_euclid(self.states() as i64) as usize
+    }
+    /// The signed circular difference b − a in lattice steps.
+    pub(super) fn signed(&self, b: usize, a: usize) -> i64 {
+        let n = self.states() as i64;
+        (b as i64 - a as i64 + n / 2).rem_euclid(n) - n / 2
+    }
+}
+
 impl Sweep<'_> {
     /// Searches the inner levels depth first from (0, θ0) with steps certified by `tier`.
-    /// Ok fills `bins` with the plan's bin per level.
+    /// Ok fills `bins` with the plan's lattice state per level (and `grid` with its lattice).
     pub(super) fn depth_first(
         &mut self,
         deviation: &Deviation,
@@ -63,22 +115,28 @@ impl Sweep<'_> {
                 &shared
             }
         };
-        let (plane, tau, exact, budget, resume) = match tier {
-            Tier::Bound { plane, tau } => (plane, tau, false, 0, false),
-            Tier::Exact { checks, resume } => (0, 0.0, true, checks.min(search.max_iterations), resume),
+        let (plane, tau, exact, budget, resume, r) = match tier {
+            Tier::Bound { plane, tau } => (plane, tau, false, 0, false, 1),
+            Tier::Exact { checks, resume, resolution } => {
+                (0, 0.0, true, checks.min(search.max_iterations), resume, resolution.clamp(1, FINE_RESOLUTION))
+            }
         };
+        let grid = Grid::new(r, deviation.theta0());
+        self.grid = grid;
         self.plane(plane);
         let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
         let n = lv.n;
+        let states = grid.states();
+        let words = states / 64;
         if self.goal_side.len() != n + 1 {
             self.goal_side(prepared, lv);
         }
         if !resume {
             self.visited.clear();
-            self.visited.resize(n + 1, [0; 4]);
+            self.visited.resize((n + 1) * words, 0);
             if exact {
                 self.clearance.clear();
-                self.clearance.resize(n + 1, [f32::NAN; BINS]);
+                self.clearance.resize((n + 1) * states, f32::NAN);
                 self.band_edges = 0;
             }
         }
@@ -92,16 +150,17 @@ impl Sweep<'_> {
             0.0
         };
         // Level 1's candidates: within the turn bound from θ0, least rotation first.
-        let mut first: Vec<(f64, usize)> = (-(lv.m as i64 + 1)..=(lv.m as i64 + 1))
-            .map(|j| ((j as f64 * BIN_WIDTH - lv.f).abs(), j))
+        let reach = (r * lv.m) as i64 + 1;
+        let mut first: Vec<(f64, usize)> = (-reach..=reach)
+            .map(|j| ((j as f64 * grid.step() - grid.offset).abs(), j))
             .filter(|&(cost, _)| cost <= lv.turn)
-            .map(|(cost, j)| (cost, wrap_bin(lv.b0 as i64 + j)))
+            .map(|(cost, j)| (cost, grid.wrap(grid.f0 as i64 + j)))
             .collect();
         first.sort_by(|a, b| a.0.total_cmp(&b.0));
 
         if !resume {
             self.bins.clear();
-            self.bins.push(lv.b0);
+            self.bins.push(grid.f0);
             self.cursor.clear();
             self.cursor.push(0);
             self.deepest = 0;
@@ -122,11 +181,11 @@ impl Sweep<'_> {
             let candidate = if i == 0 {
                 first.get(k).map(|&(_, b)| b)
             } else {
-                // 0, then ±1 … ±m, the previous step's turn direction first.
+                // 0, then ±1 … ±r·m, the previous step's turn direction first.
                 let d = k.div_ceil(2) as i64;
-                let sign = if signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };
+                let sign = if grid.signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };
                 let d = if k % 2 == 1 { sign * d } else { -sign * d };
-                (k <= 2 * lv.m).then(|| wrap_bin(a as i64 + d))
+                (k <= 2 * r * lv.m).then(|| grid.wrap(a as i64 + d))
             };
             let Some(b) = candidate else {
                 // Every step from this state is exhausted: back out.
@@ -137,20 +196,21 @@ impl Sweep<'_> {
                 }
                 continue;
             };
-            if has(self.visited[i + 1], b) || !has(self.goal_side[i + 1], b) {
+            let seen = (i + 1) * words + b / 64;
+            if self.visited[seen] >> (b % 64) & 1 == 1 || !has(self.goal_side[i + 1], grid.bin(b)) {
                 continue;
             }
-            let mut ok = self.step_certified(i, a, b, lv, plane, tau);
+            let mut ok = self.step_certified(i, a, b, lv, &grid, plane, tau);
             if !ok && exact {
                 if self.band_edges >= budget {
                     self.cursor[i] -= 1; // this step again when resumed
                     break Err(NoPlanReason::IterationBudget);
                 }
                 self.band_edges += 1;
-                ok = self.exact_step(&mut motion, i, a, b, lv, start, c0);
+                ok = self.exact_step(&mut motion, i, a, b, lv, &grid, start, c0);
             }
             if ok {
-                self.visited[i + 1] = set(self.visited[i + 1], b);
+                self.visited[seen] |= 1 << (b % 64);
                 self.bins.push(b);
                 self.cursor.push(0);
                 self.deepest = self.deepest.max(i + 1);
@@ -185,21 +245,31 @@ impl Sweep<'_> {
         }
     }
 
-    /// Whether the step of segment i from bin a (θ0 at level 0) to bin b is certified by the
-    /// cell masks of `plane` or the query-time bound above `tau`: every swept bin over its
-    /// whole width, or (a step that keeps its bin) the bin's centre.
-    fn step_certified(&mut self, i: usize, a: usize, b: usize, lv: &Levels, plane: usize, tau: f64) -> bool {
-        let from = if i == 0 { lv.b0 } else { a };
+    /// Whether the step of segment i from lattice state a (θ0 at level 0) to b is certified
+    /// by the cell masks of `plane` or the query-time bound above `tau`: every bin the
+    /// motion sweeps over its whole width, or (r = 1, a step that keeps its bin) the bin's
+    /// centre.
+    #[allow(clippy::too_many_arguments)]
+    fn step_certified(
+        &mut self,
+        i: usize,
+        a: usize,
+        b: usize,
+        lv: &Levels,
+        grid: &Grid,
+        plane: usize,
+        tau: f64,
+    ) -> bool {
+        let from = if i == 0 { lv.b0 } else { grid.bin(a) };
         let whole = |sweep: &mut Self, bin: usize| has(sweep.seg[i][plane], bin) || sweep.bound(i, bin, true) > tau;
-        let swept = super::bins::bits(sweep_range(from, b));
         let mut all = true;
-        for bin in swept {
+        for bin in super::bins::bits(sweep_range(from, grid.bin(b))) {
             if !whole(self, bin) {
                 all = false;
                 break;
             }
         }
-        all || (i > 0 && a == b && self.bound(i, a, false) > tau)
+        all || (grid.r == 1 && i > 0 && a == b && self.bound(i, a, false) > tau)
     }
 
     /// The query-time clearance bound of segment i and bin b (cached per solve).
@@ -215,8 +285,8 @@ impl Sweep<'_> {
         *cache
     }
 
-    /// The band's exact step of segment i from bin a (θ0 at level 0) to bin b, with the
-    /// 1 mm checker; caches the states' clearances.
+    /// The band's exact step of segment i from lattice state a (θ0 at level 0) to b, with
+    /// the 1 mm checker; caches the states' clearances.
     #[allow(clippy::too_many_arguments)]
     fn exact_step(
         &mut self,
@@ -225,18 +295,20 @@ impl Sweep<'_> {
         a: usize,
         b: usize,
         lv: &Levels,
+        grid: &Grid,
         start: State,
         c0: f64,
     ) -> bool {
+        let states = grid.states();
         let (s0, s1) = (lv.s(i), lv.s(i + 1));
         let (from, ca) = if i == 0 {
             (start, c0)
         } else {
-            let from = State::new(s0, bin_center(a));
-            let mut ca = self.clearance[i][a];
+            let from = State::new(s0, grid.theta(a));
+            let mut ca = self.clearance[i * states + a];
             if ca.is_nan() {
                 ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
-                self.clearance[i][a] = ca;
+                self.clearance[i * states + a] = ca;
             }
             if ca < 0.0 {
                 return false;
@@ -244,22 +316,26 @@ impl Sweep<'_> {
             (from, f64::from(ca))
         };
         // Quick reject: the destination itself.
-        let cb = self.clearance[i + 1][b];
+        let to_index = (i + 1) * states + b;
+        let cb = self.clearance[to_index];
         if cb < 0.0 {
             return false;
         }
         if cb.is_nan() && i > 0 {
-            let c = motion.state_clearance(State::new(s1, bin_center(b))).map_or(-1.0, |c| c as f32);
-            self.clearance[i + 1][b] = c;
+            let c = motion.state_clearance(State::new(s1, grid.theta(b))).map_or(-1.0, |c| c as f32);
+            self.clearance[to_index] = c;
             if c < 0.0 {
                 return false;
             }
         }
-        let to = State::new(s1, from.theta + signed(b, if i == 0 { lv.b0 } else { a }) as f64 * BIN_WIDTH);
-        let to = if i == 0 { State::new(s1, to.theta - lv.f) } else { to };
+        let to = if i == 0 {
+            State::new(s1, start.theta - grid.offset + grid.signed(b, grid.f0) as f64 * grid.step())
+        } else {
+            State::new(s1, from.theta + grid.signed(b, a) as f64 * grid.step())
+        };
         match motion.motion_free(from, ca, to) {
             Some(c) => {
-                self.clearance[i + 1][b] = c as f32;
+                self.clearance[to_index] = c as f32;
                 true
             }
             None => false,

@@ -76,7 +76,7 @@ mod bins;
 mod depth_first;
 
 use bins::*;
-use depth_first::Tier;
+use depth_first::{FINE_RESOLUTION, Grid, Tier};
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -171,12 +171,14 @@ pub struct Sweep<'a> {
     /// Depth-first search: states entered per level, the next step to try per level on the
     /// current path, and (band) each state's clearance under the 1 mm checker (NaN: not
     /// checked, negative: blocked).
-    visited: Vec<BinMask>,
+    visited: Vec<u64>,
     cursor: Vec<usize>,
     /// Per level: the bins from which the end may still be reached ([`Self::goal_side`]);
     /// empty until a depth-first search of this solve needs it.
     goal_side: Vec<BinMask>,
-    clearance: Vec<[f32; BINS]>,
+    clearance: Vec<f32>,
+    /// The orientation lattice `bins` is on.
+    grid: Grid,
     /// Depth-first search: deepest level reached, and (band) exact steps checked so far.
     deepest: usize,
     band_edges: u64,
@@ -270,6 +272,7 @@ impl<'a> Sweep<'a> {
             cursor: Vec::new(),
             goal_side: Vec::new(),
             clearance: Vec::new(),
+            grid: Grid::new(1, 0.0),
             deepest: 0,
             band_edges: 0,
         }
@@ -363,6 +366,7 @@ impl<'a> Sweep<'a> {
             work.iterations += reached as u64;
             if reached == lv.n {
                 self.extract(&lv, plane);
+                self.grid = Grid::new(1, deviation.theta0());
                 // (A plan on the wide plane is wide clear throughout; else the clearance
                 // reads the narrower planes, all read by the passes before this one.)
                 let robot = self.certified_clearance(&lv, threshold, margin, wide, false);
@@ -413,7 +417,7 @@ impl<'a> Sweep<'a> {
         }
         work.band_used = true;
         let probe = self.options.max_band_checks.min(BAND_PROBE_CHECKS);
-        let tier = Tier::Exact { checks: probe, resume: false };
+        let tier = Tier::Exact { checks: probe, resume: false, resolution: 1 };
         let mut ended = match self.depth_first(deviation, &lv, tier, search, work) {
             Ok(()) => return self.band_plan(deviation, &lv, work),
             Err(end) => end.reason,
@@ -424,7 +428,16 @@ impl<'a> Sweep<'a> {
             return proof;
         }
         if ended == NoPlanReason::IterationBudget && probe < self.options.max_band_checks {
-            let tier = Tier::Exact { checks: self.options.max_band_checks, resume: true };
+            let tier = Tier::Exact { checks: self.options.max_band_checks, resume: true, resolution: 1 };
+            ended = match self.depth_first(deviation, &lv, tier, search, work) {
+                Ok(()) => return self.band_plan(deviation, &lv, work),
+                Err(end) => end.reason,
+            };
+        }
+        // The bin centres have no plan: the finer lattice, with what is left of the budget.
+        let left = self.options.max_band_checks.saturating_sub(self.band_edges);
+        if ended == NoPlanReason::Undecided && left > 0 {
+            let tier = Tier::Exact { checks: left, resume: false, resolution: FINE_RESOLUTION };
             ended = match self.depth_first(deviation, &lv, tier, search, work) {
                 Ok(()) => return self.band_plan(deviation, &lv, work),
                 Err(end) => end.reason,
@@ -743,27 +756,28 @@ impl<'a> Sweep<'a> {
         (n as u64, false)
     }
 
-    /// The plan through `bins`: unwrapped θ from θ0, equal steps merged.
+    /// The plan through `bins` (states of `grid`): unwrapped θ from θ0, equal steps merged.
     fn plan(&self, deviation: &Deviation, lv: &Levels) -> Plan {
         let theta0 = deviation.theta0();
+        let grid = self.grid;
         let mut waypoints = vec![State::new(0.0, theta0)];
         if lv.n == 0 {
             waypoints.push(State::new(lv.length, theta0));
             return Plan { waypoints };
         }
-        let mut theta = theta0 - lv.f + signed(self.bins[1], lv.b0) as f64 * BIN_WIDTH;
+        let mut theta = theta0 - grid.offset + grid.signed(self.bins[1], grid.f0) as f64 * grid.step();
         if lv.n == 1 {
             waypoints.push(State::new(lv.length, theta));
             return Plan { waypoints };
         }
         // Level 1 is a corner unless the first step (from θ0) equals the next one.
-        let step = |i: usize| signed(self.bins[i + 1], self.bins[i]);
-        let first_equal = lv.f == 0.0 && signed(self.bins[1], lv.b0) == step(1);
+        let step = |i: usize| grid.signed(self.bins[i + 1], self.bins[i]);
+        let first_equal = grid.offset == 0.0 && grid.signed(self.bins[1], grid.f0) == step(1);
         if !first_equal {
             waypoints.push(State::new(lv.s(1), theta));
         }
         for i in 1..lv.n {
-            theta += step(i) as f64 * BIN_WIDTH;
+            theta += step(i) as f64 * grid.step();
             let corner = i + 1 == lv.n || step(i) != step(i + 1);
             if corner {
                 waypoints.push(State::new(lv.s(i + 1), theta));
