@@ -79,6 +79,8 @@ const TABLE_COVER: usize = 8;
 const TABLE_INSCRIBED: usize = 5;
 /// Radius of the discs inscribed in the table's corners, relative to the inscribed discs'.
 const CORNER_RADIUS_FRACTION: f64 = 0.3;
+/// Sub-bins of the sharp query-time outer test.
+const SHARP_SPLIT: usize = 4;
 
 /// A set of orientation bins: bit b of word b / 64 is bin b.
 pub type BinMask = [u64; 4];
@@ -261,6 +263,12 @@ pub struct PreparedMap {
     /// (offset along θ, offset to its left, |offset|·δ + 10 µm − radius) of the outer
     /// discs: the robot, the table's inscribed discs and its corner discs.
     outer_circles: Vec<(f64, f64, f64)>,
+    /// Their radii.
+    outer_radii: Vec<f64>,
+    /// How far a point of the table can lie outside its outer discs (m), sampled.
+    table_gap: f64,
+    /// Slack below which [`Self::sharp_outer_slack`] can block a bin (m).
+    sharp_near: f64,
     /// Unit vectors of the bin centres.
     units: Vec<Vector2<f64>>,
     /// Half bin width, widened for floating point.
@@ -403,11 +411,18 @@ impl PreparedMap {
         let (corner_a, corner_l) = (0.5 * system.table_length - corner_r, 0.5 * system.table_width - corner_r);
         let corners = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
             .map(|(sa, sl): (f64, f64)| (mid + sa * corner_a, sl * corner_l, corner_r));
-        let outer_circles: Vec<(f64, f64, f64)> = std::iter::once((system.pivot_distance, 0.0, system.robot_radius))
+        let outer_discs: Vec<(f64, f64, f64)> = std::iter::once((system.pivot_distance, 0.0, system.robot_radius))
             .chain(inscribed.iter().map(|&o| (o, 0.0, inscribed_r)))
             .chain(corners)
-            .map(|(a, l, r)| (a, l, a.hypot(l) * delta + 1e-5 - r))
             .collect();
+        let outer_radii = outer_discs.iter().map(|d| d.2).collect();
+        let table_gap = cover_gap(&system, &outer_discs[1..]);
+        // A sub-bin's centre lies within ¾ of a bin's δ of the bin's: a disc can block a
+        // sub-bin where its slack at the bin is below 1.5·o·δ, the table where a disc's is
+        // below the cover gap plus 2·o·δ.
+        let o_max = outer_discs.iter().fold(0.0f64, |m, &(a, l, _)| m.max(a.hypot(l)));
+        let sharp_near = (table_gap + 2.0 * o_max * delta).max(1.5 * o_max * delta) + 1e-3;
+        let outer_circles = outer_discs.iter().map(|&(a, l, r)| (a, l, a.hypot(l) * delta + 1e-5 - r)).collect();
         let units = (0..BINS).map(|b| Vector2::new(bin_center(b).cos(), bin_center(b).sin())).collect();
 
         let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
@@ -435,6 +450,9 @@ impl PreparedMap {
             lattice_h: fh,
             inner_circles,
             outer_circles,
+            outer_radii,
+            table_gap,
+            sharp_near,
             units,
             delta,
             base_ms: started.elapsed().as_secs_f64() * 1e3,
@@ -638,6 +656,73 @@ impl PreparedMap {
         if d + e + tolerance < 0.0 { d + e + tolerance - 1e-12 } else { (d - e + tolerance).max(0.0) }
     }
 
+    /// Slack (m) of [`Self::outer_disc_slack`] below which [`Self::sharp_outer_slack`] can
+    /// block a bin.
+    pub fn sharp_near(&self) -> f64 {
+        self.sharp_near
+    }
+
+    /// The query-time outer test made sharp, for bins [`Self::outer_disc_slack`] leaves open
+    /// near an obstacle: bin `b` split into [`SHARP_SPLIT`] sub-bins, each with its own δ
+    /// (a quarter of the bin's o·δ), and each disc's distance exact (the checker's) instead
+    /// of the lattice's. Negative when every sub-bin is certainly blocked with the human at
+    /// `p`; otherwise a lower bound L ≥ 0 such that the test also fails with the human
+    /// anywhere within L of `p` (the exact distances of a sub-bin that is not blocked, each
+    /// 1-Lipschitz).
+    pub fn sharp_outer_slack(&self, p: Point2<f64>, b: usize) -> f64 {
+        let sub = BIN_WIDTH / SHARP_SPLIT as f64;
+        let delta = 0.5 * sub * (1.0 + 1e-6) + 1e-12;
+        for q in 0..SHARP_SPLIT {
+            let slack = self.orientation_slack(p, bin_center(b) - 0.5 * BIN_WIDTH + (q as f64 + 0.5) * sub, delta);
+            if slack >= 0.0 {
+                return slack;
+            }
+        }
+        -1.0
+    }
+
+    /// The sharp outer test for the orientations within `delta` of `theta`: negative when
+    /// every configuration with the human at `p` and such an orientation is certainly
+    /// blocked (a disc by the lattice distance, or the table's exact rectangle shrunk by how
+    /// far its points move within `delta`); otherwise a slack L ≥ 0 as in
+    /// [`Self::outer_disc_slack`].
+    pub fn orientation_slack(&self, p: Point2<f64>, theta: f64, delta: f64) -> f64 {
+        let (sin, cos) = theta.sin_cos();
+        let (u, v) = (Vector2::new(cos, sin), Vector2::new(-sin, cos));
+        let mut slack = f64::INFINITY;
+        // The least lower bound on D − r over the table's discs.
+        let mut table_near = f64::INFINITY;
+        for (c, (&(a, l, _), &r)) in self.outer_circles.iter().zip(&self.outer_radii).enumerate() {
+            let x = p + a * u + l * v;
+            let (mut d, mut e) = self.lattice_distance(x);
+            let tolerance = a.hypot(l) * delta + 1e-5 - r;
+            if d + e + tolerance >= 0.0 && d - e + tolerance < 0.0 {
+                // Undecided at the lattice's rounding: the exact distance decides.
+                (d, e) = (self.band.exact_distance_within(x, r), 0.0);
+            }
+            if d + e + tolerance < 0.0 {
+                return d + e + tolerance - 1e-12;
+            }
+            slack = slack.min((d - e + tolerance).max(0.0));
+            if c > 0 {
+                table_near = table_near.min(d - e - r);
+            }
+        }
+        // The table itself where a disc is close enough that the discs' cover gap may hide an
+        // overlap (a square overlapping the table lies within the gap of some disc).
+        if table_near < self.table_gap {
+            let sys = &self.system;
+            let (hl, hw) = (0.5 * sys.table_length, 0.5 * sys.table_width);
+            let erosion = (0.5 * sys.pivot_distance + hl).hypot(hw) * delta + 1e-5;
+            let center = p + 0.5 * sys.pivot_distance * u;
+            if hl > erosion && hw > erosion && self.band.exact_rect_blocked(center, u, hl - erosion, hw - erosion) {
+                return -1.0;
+            }
+            return 0.0;
+        }
+        slack.min(table_near - self.table_gap)
+    }
+
     /// One plane's 64 cells of a tile row for bin `b`: the AND (free grids) or OR (blocked
     /// grids) over the group's circles of the shifted threshold grid.
     fn row_word(&self, group: &Group, grid: usize, b: usize, x0: i64, y: i64, is_free: bool) -> u64 {
@@ -724,6 +809,24 @@ impl PreparedMap {
         self.tiles_built.fetch_add(1, Ordering::Relaxed);
         self.tile_bytes.fetch_add(bytes as u64, Ordering::Relaxed);
     }
+}
+
+/// How far (m) a point of the table can lie outside the union of `discs` ((along, left,
+/// radius) from the human's pivot): the largest min_c(|y − c| − r_c) over a grid of the
+/// rectangle, plus the grid's half diagonal (the function is 1-Lipschitz in y).
+fn cover_gap(system: &SystemParams, discs: &[(f64, f64, f64)]) -> f64 {
+    const STEPS: usize = 64;
+    let (mid, hl, hw) = (0.5 * system.pivot_distance, 0.5 * system.table_length, 0.5 * system.table_width);
+    let (sx, sy) = (2.0 * hl / STEPS as f64, 2.0 * hw / STEPS as f64);
+    let mut gap: f64 = 0.0;
+    for i in 0..=STEPS {
+        for j in 0..=STEPS {
+            let (x, y) = (mid - hl + i as f64 * sx, -hw + j as f64 * sy);
+            let outside = discs.iter().map(|&(a, l, r)| (x - a).hypot(y - l) - r).fold(f64::INFINITY, f64::min);
+            gap = gap.max(outside);
+        }
+    }
+    gap + 0.5 * sx.hypot(sy)
 }
 
 /// Centre of bin b: bins tile [−π, π), bin b covers [−π + b·w, −π + (b + 1)·w].

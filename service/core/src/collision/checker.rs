@@ -229,6 +229,44 @@ impl CollisionChecker {
         best - r
     }
 
+    /// Whether a rectangle (centre, unit axis `u`, half length `hl` along it, half width
+    /// `hw`) shares an interior point with a blocking square: SPEC §4's exact rule for the
+    /// table, for any rectangle (the sweep's proofs test a shrunken table).
+    pub fn exact_rect_blocked(&self, center: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64) -> bool {
+        if self.center_blocked(center) {
+            return true;
+        }
+        if self.point_clearance(center) >= hl.hypot(hw) {
+            return false;
+        }
+        let h = 0.5 * self.res;
+        let (ex, ey) = rect_extents(u, hl, hw);
+        !self
+            .tiles
+            .for_each_near(self, center, ex + h, ey + h, |c| rect_square_separation(center, u, hl, hw, c, h) >= 0.0)
+    }
+
+    /// The exact distance from `p` to the nearest blocking square where it is below
+    /// `limit`, else a value ≥ `limit` (the search looks no farther).
+    pub fn exact_distance_within(&self, p: Point2<f64>, limit: f64) -> f64 {
+        if self.center_blocked(p) {
+            return 0.0;
+        }
+        let lower = self.point_clearance(p);
+        if lower >= limit {
+            return lower;
+        }
+        let h = 0.5 * self.res;
+        let reach = limit + h * std::f64::consts::SQRT_2;
+        let mut best = limit;
+        // Boundary cells suffice: p lies in a free cell (as in the narrow phase).
+        self.tiles.for_each_near(self, p, reach, reach, |c| {
+            best = best.min(segment_square_distance(p, p, c, h));
+            true
+        });
+        best
+    }
+
     /// The footprint it checks.
     pub fn system(&self) -> &SystemParams {
         &self.system

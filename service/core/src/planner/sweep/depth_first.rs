@@ -37,10 +37,10 @@ pub(super) enum Tier {
     /// bound at the segment's exact human positions above `tau` (bin centres, r = 1).
     Bound { plane: usize, tau: f64 },
     /// As `Bound { plane: 0, tau: 0.0 }`, else an exact motion check with the preparation's
-    /// 1 mm checker (the band), on the lattice of `resolution` steps per bin, until `checks`
-    /// exact steps were made; with `resume`, it goes on where the last `Exact` search of this
-    /// solve stopped on that budget (same resolution).
-    Exact { checks: u64, resume: bool, resolution: usize },
+    /// 1 mm checker (the band), on the lattice of `resolution` steps per bin, at most
+    /// `checks` of them; with `resume`, it goes on where the last search of this solve
+    /// stopped on that budget (same resolution).
+    Exact { checks: u64, resolution: usize, resume: bool },
 }
 
 /// Why a depth-first search ended without a plan, and how far it got.
@@ -115,10 +115,10 @@ impl Sweep<'_> {
                 &shared
             }
         };
-        let (plane, tau, exact, budget, resume, r) = match tier {
-            Tier::Bound { plane, tau } => (plane, tau, false, 0, false, 1),
-            Tier::Exact { checks, resume, resolution } => {
-                (0, 0.0, true, checks.min(search.max_iterations), resume, resolution.clamp(1, FINE_RESOLUTION))
+        let (plane, tau, exact, budget, r, resume) = match tier {
+            Tier::Bound { plane, tau } => (plane, tau, false, 0, 1, false),
+            Tier::Exact { checks, resolution, resume } => {
+                (0, 0.0, true, checks.min(search.max_iterations), resolution.clamp(1, FINE_RESOLUTION), resume)
             }
         };
         let grid = Grid::new(r, deviation.theta0());
@@ -137,7 +137,6 @@ impl Sweep<'_> {
             if exact {
                 self.clearance.clear();
                 self.clearance.resize((n + 1) * states, f32::NAN);
-                self.band_edges = 0;
             }
         }
         let start = State::new(0.0, deviation.theta0());
@@ -166,6 +165,7 @@ impl Sweep<'_> {
             self.deepest = 0;
         }
         let mut expansions = 0u64;
+        let mut edges = 0u64;
         let result = loop {
             let i = self.bins.len() - 1;
             if i == n {
@@ -202,11 +202,11 @@ impl Sweep<'_> {
             }
             let mut ok = self.step_certified(i, a, b, lv, &grid, plane, tau);
             if !ok && exact {
-                if self.band_edges >= budget {
+                if edges >= budget {
                     self.cursor[i] -= 1; // this step again when resumed
                     break Err(NoPlanReason::IterationBudget);
                 }
-                self.band_edges += 1;
+                edges += 1;
                 ok = self.exact_step(&mut motion, i, a, b, lv, &grid, start, c0);
             }
             if ok {
@@ -218,6 +218,7 @@ impl Sweep<'_> {
         };
         work.iterations += expansions;
         if exact {
+            work.band_edges += edges;
             work.band_checks += motion.checks;
             work.checks += motion.checks;
         }

@@ -38,27 +38,29 @@
 //! start's robot disc and table exactly unless the masks certify them. A start that is free
 //! but closer than the margin is planned, never refused; the plan then says `below_margin`.
 //!
-//! **Query-time refinement.** Where the masks decide nothing, the same two approximations
-//! are sharpened at the exact human positions (no cell radius, exact lattice rounding;
-//! [`PreparedMap::inner_clearance`]): the inner lattice is searched depth first
-//! ([`depth_first`]) with a step certified where the masks or that bound hold, at the margin
-//! and then at 0.
+//! **Query-time refinement.** Where the masks decide nothing, both approximations are
+//! sharpened at the exact human positions. The inner lattice is searched depth first
+//! (`depth_first`) with a step certified where the masks or the query-time bound hold
+//! ([`PreparedMap::inner_clearance`]: no cell radius, exact lattice rounding), at the margin
+//! and then at 0. The outer propagation runs again with the human at the exact position of
+//! each level, testing discs inscribed in the table's corners too
+//! ([`PreparedMap::outer_disc_slack`]), on the bins from which the end is still reachable by
+//! the masks, and a disc only where the human has moved farther than its last test's slack.
 //!
 //! **Band.** Where that fails too, the configurations that decide are neither certainly
 //! free nor certainly blocked. The inner lattice is searched depth first again with a 1 mm
-//! margin [`CollisionChecker`] and [`MotionChecker`] for every step nothing certifies
+//! margin [`CollisionChecker`] and [`MotionChecker`](crate::collision::MotionChecker) for every step nothing certifies
 //! (restricted to the outer masks' bins), within [`SweepOptions::max_band_checks`] and the
-//! [`Search`]'s deadline and iterations. It either finds a valid plan or answers `no_plan` —
-//! never `infeasible`, which needs the proof. After its first [`BAND_PROBE_CHECKS`] steps it
-//! pauses for the query-time outer proof: the outer propagation with the human at the exact
-//! position of each level, which also tests discs inscribed in the table's corners
-//! ([`PreparedMap::outer_disc_slack`]) and only bins from which the end is still reachable
-//! by the masks; a proof ends the solve as `infeasible`, otherwise the band goes on.
+//! [`Search`]'s deadline and iterations: on the bin centres (pausing after
+//! `BAND_PROBE_CHECKS` steps for the *sharp* proof: quarter-bin tests, the table's exact
+//! rectangle shrunk by how far it turns, exact distances where the lattice rounds), then on a
+//! lattice four times finer in θ, then the proof on such a lattice (`fine_proof`). It either
+//! finds a valid plan or answers `no_plan` — never `infeasible`, which needs a proof.
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
-//! --bench core -- sweep`): about half are certified by the masks (~50 µs), a tenth proven by
-//! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1 ms), and
-//! 1–2 % undecided.
+//! --bench core -- sweep`): about half are certified by the masks (~60 µs), a tenth proven by
+//! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1.7 ms), and
+//! one undecided (the whole band budget, ~24 ms).
 
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
 use crate::collision::{CollisionChecker, State};
@@ -74,6 +76,7 @@ use tandem_types::Planner;
 
 mod bins;
 mod depth_first;
+mod fine_proof;
 
 use bins::*;
 use depth_first::{FINE_RESOLUTION, Grid, Tier};
@@ -123,8 +126,7 @@ pub struct SweepCounters {
     pub no_passage: u64,
     /// Proofs that needed the query-time refinement.
     pub refined_no_passage: u64,
-    /// Solves that reached the band (a query-time proof may still end them:
-    /// `refined_no_passage`).
+    /// Solves where the masks and the query-time refinement decided nothing: the band.
     pub band_needed: u64,
     /// Band resolutions that found a plan.
     pub band_found: u64,
@@ -179,9 +181,8 @@ pub struct Sweep<'a> {
     clearance: Vec<f32>,
     /// The orientation lattice `bins` is on.
     grid: Grid,
-    /// Depth-first search: deepest level reached, and (band) exact steps checked so far.
+    /// Depth-first search: deepest level reached.
     deepest: usize,
-    band_edges: u64,
 }
 
 /// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
@@ -216,17 +217,15 @@ impl Levels {
     }
 }
 
-/// Most inner levels a deviation may have. Each level holds ~6 KB of buffers (clearance caches, band parents), and the buffers keep
-/// their capacity: 4096 levels (a path of ~128 m at the default turn rate) bound them to
-/// ~25 MB, so that no request can make a worker allocate gigabytes. Longer paths get
+/// Exact steps a band search checks before it pauses for the next proof.
+const BAND_PROBE_CHECKS: u64 = 1000;
+
+/// Most inner levels a deviation may have. Each level holds ~10 KB of buffers (query-time
+/// bounds, the band's state clearances on the finer lattice), and the buffers keep their
+/// capacity: 4096 levels (a path of ~128 m at the default turn rate) bound them to ~40 MB,
+/// so that no request can make a worker allocate gigabytes. Longer paths get
 /// `no_plan` (too large) and the service's RRT.
 const MAX_LEVELS: usize = 4096;
-
-/// Exact steps the band checks before the query-time proof is tried. Most band plans need
-/// a few hundred; the proof costs about as much as a thousand on a 6 m path. Measured on the
-/// bench's 200 willow deviations (solves in 4 s, two runs): 8 000 / 9 800 with the proof
-/// first, 11 200 / 11 800 after 300 steps, 11 400 / 11 800 after 1 000.
-const BAND_PROBE_CHECKS: u64 = 1000;
 
 impl<'a> Sweep<'a> {
     /// A sweep on `checker` with the masks of `prepared`.
@@ -274,7 +273,6 @@ impl<'a> Sweep<'a> {
             clearance: Vec::new(),
             grid: Grid::new(1, 0.0),
             deepest: 0,
-            band_edges: 0,
         }
     }
 
@@ -282,7 +280,7 @@ impl<'a> Sweep<'a> {
     /// its proofs, with the query-time refinement): what `tandem render --cspace` draws.
     pub fn outer_trace(&self, deviation: &Deviation) -> Vec<OuterLevel> {
         let mut trace = Vec::new();
-        self.outer(deviation, self.checker.system().max_turn_rate, true, Some(&mut trace));
+        self.outer(deviation, self.checker.system().max_turn_rate, Proof::Sharp, Some(&mut trace));
         trace
     }
 
@@ -380,7 +378,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let (outer_iterations, proven) = self.outer(deviation, k, false, None);
+        let (outer_iterations, proven) = self.outer(deviation, k, Proof::Masks, None);
         work.iterations += outer_iterations;
         if proven {
             self.counters.no_passage += 1;
@@ -406,42 +404,40 @@ impl<'a> Sweep<'a> {
                 Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
             }
         }
-        // The band: a short exact search first (most band plans need a few hundred checks),
-        // then the query-time proof (its cost grows with the reachable bins, ~1 ms on 6 m),
-        // then the rest of the band's budget.
-        self.counters.band_needed += 1;
-        if !self.options.resolve_band {
-            return self
-                .refined_proof(deviation, k, reach_s, work)
-                .unwrap_or(PlanOutcome::NoPlan { reason: NoPlanReason::Undecided });
-        }
-        work.band_used = true;
-        let probe = self.options.max_band_checks.min(BAND_PROBE_CHECKS);
-        let tier = Tier::Exact { checks: probe, resume: false, resolution: 1 };
-        let mut ended = match self.depth_first(deviation, &lv, tier, search, work) {
-            Ok(()) => return self.band_plan(deviation, &lv, work),
-            Err(end) => end.reason,
-        };
-        if ended != NoPlanReason::TimeBudget
-            && let Some(proof) = self.refined_proof(deviation, k, reach_s, work)
-        {
+        // The query-time proof, then the band.
+        if let Some(proof) = self.refined_proof(deviation, k, Proof::Refined, search, reach_s, work) {
             return proof;
         }
-        if ended == NoPlanReason::IterationBudget && probe < self.options.max_band_checks {
-            let tier = Tier::Exact { checks: self.options.max_band_checks, resume: true, resolution: 1 };
-            ended = match self.depth_first(deviation, &lv, tier, search, work) {
-                Ok(()) => return self.band_plan(deviation, &lv, work),
-                Err(end) => end.reason,
-            };
+        self.counters.band_needed += 1;
+        if !self.options.resolve_band {
+            return PlanOutcome::NoPlan { reason: NoPlanReason::Undecided };
         }
-        // The bin centres have no plan: the finer lattice, with what is left of the budget.
-        let left = self.options.max_band_checks.saturating_sub(self.band_edges);
-        if ended == NoPlanReason::Undecided && left > 0 {
-            let tier = Tier::Exact { checks: left, resume: false, resolution: FINE_RESOLUTION };
-            ended = match self.depth_first(deviation, &lv, tier, search, work) {
+        work.band_used = true;
+        // The bin centres first, pausing after BAND_PROBE_CHECKS steps for the sharp proof
+        // (most band plans need fewer steps; the proof costs about as much); where they have
+        // no plan, the finer lattice, and last the fine proof (the costliest).
+        let mut ended = NoPlanReason::Undecided;
+        for (resolution, probe, resume) in [(1, true, false), (1, false, true), (FINE_RESOLUTION, false, false)] {
+            let left = self.options.max_band_checks.saturating_sub(work.band_edges);
+            let checks = if probe { left.min(BAND_PROBE_CHECKS) } else { left };
+            let go_on = if resume { ended == NoPlanReason::IterationBudget } else { ended == NoPlanReason::Undecided };
+            if !go_on || checks == 0 {
+                continue;
+            }
+            ended = match self.depth_first(deviation, &lv, Tier::Exact { checks, resolution, resume }, search, work) {
                 Ok(()) => return self.band_plan(deviation, &lv, work),
                 Err(end) => end.reason,
             };
+            let proof = match (probe, resolution) {
+                (true, _) => Proof::Sharp,
+                (false, FINE_RESOLUTION) => Proof::Fine,
+                _ => continue,
+            };
+            if ended != NoPlanReason::TimeBudget
+                && let Some(proof) = self.refined_proof(deviation, k, proof, search, reach_s, work)
+            {
+                return proof;
+            }
         }
         if ended == NoPlanReason::Undecided {
             self.counters.band_undecided += 1;
@@ -451,10 +447,21 @@ impl<'a> Sweep<'a> {
         PlanOutcome::NoPlan { reason: ended }
     }
 
-    /// The outer propagation with the query-time test at the exact human positions: a proof
-    /// of no passage, or `None`.
-    fn refined_proof(&mut self, deviation: &Deviation, k: f64, reach_s: f64, work: &mut Work) -> Option<PlanOutcome> {
-        let (outer_iterations, proven) = self.outer(deviation, k, true, None);
+    /// The outer propagation as sharp as `proof` says (at the exact human positions): a
+    /// proof of no passage, or `None`.
+    fn refined_proof(
+        &mut self,
+        deviation: &Deviation,
+        k: f64,
+        proof: Proof,
+        search: &Search,
+        reach_s: f64,
+        work: &mut Work,
+    ) -> Option<PlanOutcome> {
+        let (outer_iterations, proven) = match proof {
+            Proof::Fine => self.fine_outer(deviation, k, search),
+            _ => self.outer(deviation, k, proof, None),
+        };
         work.iterations += outer_iterations;
         proven.then(|| {
             self.counters.no_passage += 1;
@@ -676,7 +683,7 @@ impl<'a> Sweep<'a> {
         &self,
         deviation: &Deviation,
         k: f64,
-        refined: bool,
+        proof: Proof,
         mut trace: Option<&mut Vec<OuterLevel>>,
     ) -> (u64, bool) {
         let path = deviation.path();
@@ -693,6 +700,7 @@ impl<'a> Sweep<'a> {
             let (cx, cy) = prepared.cell_of(p);
             (p, prepared.masks(cx, cy).0)
         };
+        let refined = proof != Proof::Masks;
         let backward = refined && trace.is_none();
         let mut levels: Vec<(Point2<f64>, &crate::prepared::CellMasks, BinMask)> = Vec::new();
         if backward {
@@ -715,6 +723,8 @@ impl<'a> Sweep<'a> {
         let discs = if refined { prepared.outer_discs() } else { 0 };
         let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
         let mut tested = vec![0usize; BINS * discs];
+        let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
+        let sharp_near = prepared.sharp_near();
         let (b0, _) = bin_of(deviation.theta0());
         let (_, masks, allowed) = at(0);
         let mut r = and(single(b0), allowed);
@@ -742,6 +752,22 @@ impl<'a> Sweep<'a> {
                         if l < 0.0 {
                             r[b / 64] &= !(1 << (b % 64));
                             break;
+                        }
+                    }
+                    // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
+                    // bin or the table's exact rectangle may block), the sharp test; its slack
+                    // is kept alike.
+                    let near =
+                        (0..discs).any(|c| slack[b * discs + c] - (i - tested[b * discs + c]) as f64 * ds < sharp_near);
+                    if proof == Proof::Sharp
+                        && has(r, b)
+                        && near
+                        && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0
+                    {
+                        let l = prepared.sharp_outer_slack(p, b);
+                        (sharp_slack[b], sharp_tested[b]) = (l, i);
+                        if l < 0.0 {
+                            r[b / 64] &= !(1 << (b % 64));
                         }
                     }
                 }
@@ -785,6 +811,19 @@ impl<'a> Sweep<'a> {
         }
         Plan { waypoints }
     }
+}
+
+/// How sharp an outer propagation is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Proof {
+    /// The cell masks alone.
+    Masks,
+    /// Also the query-time test at the exact human positions.
+    Refined,
+    /// Also, near obstacles, the sub-bin test with the table's exact (shrunken) rectangle.
+    Sharp,
+    /// That test on a lattice finer in θ and s (`fine_proof`).
+    Fine,
 }
 
 /// One inner segment's box of cells (padded-grid coordinates, inclusive).
@@ -883,6 +922,8 @@ struct Work {
     min_clearance: f64,
     band_used: bool,
     band_checks: u64,
+    /// Exact steps the band has checked (of [`SweepOptions::max_band_checks`]).
+    band_edges: u64,
 }
 
 /// The inner levels of a path of `length` at turn rate `k`; `None` when too many.
