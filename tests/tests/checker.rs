@@ -140,3 +140,50 @@ fn certified_clearance_is_a_lower_bound_on_the_true_one() {
         assert!(checked.get() > 300, "margin {margin}: only {} free configurations", checked.get());
     }
 }
+
+/// The sweep's sharpest proof test never calls a configuration blocked that the reference
+/// calls free: where `orientation_slack` is negative for θ ± δ, every θ' in that range is
+/// blocked under the reference.
+fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
+    let system = SystemParams::default();
+    let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
+    let prepared = tandem_core::prepared::PreparedMap::new(&fast, Default::default());
+    let reference = ReferenceChecker::new(map, system);
+    let free = tandem_core::cases::free_cells(map);
+    let res = map.resolution();
+    let delta = 0.5 * tandem_core::prepared::BIN_WIDTH / 4.0;
+    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    let strategy =
+        (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, -1.0..1.0f64);
+    let blocked = std::cell::Cell::new(0u32);
+    runner
+        .run(&strategy, |(i, dx, dy, theta, t)| {
+            let c = map.cell_center(free[i].0, free[i].1);
+            let (x, y) = (c.x + dx * 4.0 * res, c.y + dy * 4.0 * res);
+            if prepared.orientation_slack(nalgebra::Point2::new(x, y), theta, delta) < 0.0 {
+                blocked.set(blocked.get() + 1);
+                for theta2 in [theta - delta, theta + t * delta, theta + delta] {
+                    prop_assert!(
+                        !reference.is_free(x, y, theta2),
+                        "{name}: sharp test blocks ({x}, {y}, {theta} ± {delta}), the reference frees θ = {theta2}"
+                    );
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+    assert!(blocked.get() > 0, "{name}: the test never blocked anything (nothing tested)");
+}
+
+#[test]
+fn the_sweeps_sharp_proof_test_is_sound() {
+    for seed in 0..2 {
+        let map = tandem_core::map::generate::generate(seed, &Default::default()).unwrap();
+        sharp_proof_test_is_sound(&map, 4000, &format!("generated seed {seed}"));
+    }
+    let Some(maps) = tandem_tests::shared_maps() else { return };
+    for path in maps {
+        let map = tandem_core::map::ros::load(&path).unwrap();
+        sharp_proof_test_is_sound(&map, 2000, &path.display().to_string());
+    }
+}
