@@ -15,7 +15,8 @@ use tandem_core::cases::{SamplingOptions, cases_in_window, draw_window};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
-use tandem_core::planner::{Lattice, LatticeOptions, Rrt, RrtOptions, Search};
+use tandem_core::planner::{Lattice, LatticeOptions, Rrt, RrtOptions, Search, Sweep, SweepOptions};
+use tandem_core::prepared::PreparedMap;
 use tandem_models::features::image_to_u8;
 use tandem_models::{InputConventions, Sample};
 
@@ -27,6 +28,9 @@ pub enum LabelPlanner {
     Lattice,
     /// RRT with many shortcut attempts, bounded by iterations only (deterministic).
     Rrt,
+    /// The sweep's safest plan: the largest certified clearance, then the least rotation
+    /// (deterministic, no seed).
+    Sweep,
 }
 
 impl LabelPlanner {
@@ -35,6 +39,7 @@ impl LabelPlanner {
         match self {
             LabelPlanner::Lattice => "lattice",
             LabelPlanner::Rrt => "rrt-shortcut",
+            LabelPlanner::Sweep => "sweep-safest",
         }
     }
 }
@@ -89,10 +94,12 @@ pub struct WindowSamples {
 }
 
 /// Draws and labels the deviations of one window.
+/// `prepared` is the checker's prepared map, which sweep labels need (`None` otherwise).
 pub fn window_samples(
     map: &Map,
     free: &[(i64, i64)],
     checker: &CollisionChecker,
+    prepared: Option<&PreparedMap>,
     task: WindowTask,
     options: &DatasetOptions,
     conventions: &InputConventions,
@@ -110,7 +117,7 @@ pub fn window_samples(
     for (k, case) in cases.iter().enumerate() {
         let Some(deviation) = case.deviation() else { continue };
         let label_seed = options.seed ^ (((task.map as u64) << 40) | ((task.window as u64) << 16) | k as u64);
-        match label(checker, &deviation, options.labels, label_seed) {
+        match label(checker, prepared, &deviation, options.labels, label_seed) {
             Some(theta) => {
                 let image = image_to_u8(&local_image(map, &deviation, conventions));
                 let sample = Sample::from_world(image, deviation.theta0(), &case.human_path, &theta)
@@ -123,14 +130,26 @@ pub fn window_samples(
     out
 }
 
-/// θ at each path vertex of a smooth valid plan, or `None` when the planner finds none.
-pub fn label(checker: &CollisionChecker, deviation: &Deviation, planner: LabelPlanner, seed: u64) -> Option<Vec<f64>> {
+/// θ at each path vertex of a smooth valid plan, or `None` when the planner finds none (or,
+/// for sweep labels, when `prepared` is missing or of another map).
+pub fn label(
+    checker: &CollisionChecker,
+    prepared: Option<&PreparedMap>,
+    deviation: &Deviation,
+    planner: LabelPlanner,
+    seed: u64,
+) -> Option<Vec<f64>> {
     let result = match planner {
         LabelPlanner::Lattice => Lattice::new(checker, LatticeOptions::default()).solve(deviation),
         LabelPlanner::Rrt => {
             // Iterations only, no clock: the same seed gives the same label on any machine.
             let options = RrtOptions { shortcut_attempts: 64, ..Default::default() };
             Rrt::new(checker, options).solve(deviation, &Search::iterations(5_000).with_seed(seed))
+        }
+        LabelPlanner::Sweep => {
+            // Iterations only: the band's budget, no clock, the same label on any machine.
+            let mut sweep = Sweep::new(checker, prepared?, SweepOptions::default()).ok()?;
+            sweep.solve(deviation, &Search::iterations(20_000))
         }
     };
     result.plan().map(|p| p.theta_at_vertices(deviation))

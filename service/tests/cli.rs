@@ -122,6 +122,14 @@ fn dataset_train_plan_and_eval_end_to_end() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("full/manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["label_planner"], "lattice");
     assert_eq!(manifest["maps"].as_array().unwrap().len(), 3);
+    // Labels from the sweep's safest plans: deterministic as well.
+    dataset(&p("sweep"), &["--labels", "sweep"]);
+    dataset(&p("sweep-again"), &["--labels", "sweep"]);
+    assert_eq!(shard_files(&dir.path().join("sweep")), shard_files(&dir.path().join("sweep-again")));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("sweep/manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["label_planner"], "sweep-safest");
+    assert!(manifest["num_samples"].as_u64().unwrap() > 0);
 
     // Training on the shards reads them as one; validation is the last building.
     let out =

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 use tandem::dataset::{DatasetOptions, LabelPlanner, WindowSamples, generated_map_seeds, shard_plan, window_samples};
 use tandem_core::cases::{SamplingOptions, free_cells};
+use tandem_core::prepared::PreparedMap;
 use tandem_core::record::MapRef;
 use tandem_models::{DatasetInfo, GuidanceNetConfig, InputConventions, ShardWriter};
 
@@ -109,7 +110,9 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
             let map = load_map(r)?;
             let checker = build_checker(&map, &system, args.footprint.margin)?;
             let free = free_cells(&map);
-            Ok((map, checker, free))
+            // Sweep labels read the map prepared once (tiles built as windows need them).
+            let prepared = (args.labels == LabelPlanner::Sweep).then(|| PreparedMap::new(&checker, Default::default()));
+            Ok((map, checker, free, prepared))
         })
         .collect::<Result<Vec<_>>>()?;
     let shard = args.shard.unwrap_or((0, 1));
@@ -126,8 +129,8 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
                 let got = tasks
                     .par_iter()
                     .map(|&task| {
-                        let (map, checker, free) = &maps[task.map];
-                        let w = window_samples(map, free, checker, task, &options, &conventions);
+                        let (map, checker, free, prepared) = &maps[task.map];
+                        let w = window_samples(map, free, checker, prepared.as_ref(), task, &options, &conventions);
                         bar.inc(1);
                         w
                     })
