@@ -426,7 +426,11 @@ impl<'a> Sweep<'a> {
             }
             ended = match self.depth_first(deviation, &lv, Tier::Exact { checks, resolution, resume }, search, work) {
                 Ok(()) => return self.band_plan(deviation, &lv, work),
-                Err(end) => end.reason,
+                Err(end) => {
+                    // Its states were reached by checked motions: how far the system can go.
+                    reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) });
+                    end.reason
+                }
             };
             let proof = match (probe, resolution) {
                 (true, _) => Proof::Sharp,
