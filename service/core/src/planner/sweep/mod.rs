@@ -727,6 +727,7 @@ impl<'a> Sweep<'a> {
         let discs = if refined { prepared.outer_discs() } else { 0 };
         let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
         let mut tested = vec![0usize; BINS * discs];
+        let mut retest = vec![0usize; BINS * discs];
         let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
         let sharp_near = prepared.sharp_near();
         let (b0, _) = bin_of(deviation.theta0());
@@ -748,26 +749,27 @@ impl<'a> Sweep<'a> {
                 for b in bits(r) {
                     for c in 0..discs {
                         let k = b * discs + c;
-                        if slack[k] - (i - tested[k]) as f64 * ds > 0.0 {
+                        if i < retest[k] {
                             continue;
                         }
                         let l = prepared.outer_disc_slack(p, b, c);
                         (slack[k], tested[k]) = (l, i);
+                        // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
+                        retest[k] = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
                         if l < 0.0 {
                             r[b / 64] &= !(1 << (b % 64));
                             break;
                         }
+                    }
+                    if proof != Proof::Sharp || !has(r, b) {
+                        continue;
                     }
                     // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
                     // bin or the table's exact rectangle may block), the sharp test; its slack
                     // is kept alike.
                     let near =
                         (0..discs).any(|c| slack[b * discs + c] - (i - tested[b * discs + c]) as f64 * ds < sharp_near);
-                    if proof == Proof::Sharp
-                        && has(r, b)
-                        && near
-                        && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0
-                    {
+                    if near && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0 {
                         let l = prepared.sharp_outer_slack(p, b);
                         (sharp_slack[b], sharp_tested[b]) = (l, i);
                         if l < 0.0 {
