@@ -46,7 +46,7 @@ pub(super) enum Tier {
 /// Why a depth-first search ended without a plan, and how far it got.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct DeadEnd {
-    /// The deepest level reached by certified steps.
+    /// The deepest level reached by certified (or, in the band, checked) steps.
     pub deepest: usize,
     pub reason: NoPlanReason,
 }
