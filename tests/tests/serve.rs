@@ -12,7 +12,8 @@ use tandem_client::{
 };
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
-use tandem_core::planner::{Lattice, LatticeOptions};
+use tandem_core::planner::{Lattice, LatticeOptions, PlanOutcome, Search, Sweep, SweepOptions};
+use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
 use tandem_tests::reference::ReferenceChecker;
 
@@ -207,18 +208,26 @@ fn a_client_killed_mid_request_leaves_the_service_serving_others() {
     }
 }
 
-/// Deviations the lattice proves infeasible keep an uncapped RRT busy until their deadline:
-/// they are in flight for long enough to kill the service under them.
+/// Deviations the sweep can decide neither way and the lattice finds no plan for: the
+/// service then runs plain RRT on them, which (uncapped) stays busy until their deadline, in
+/// flight for long enough to kill the service under them. (The sweep answers every other
+/// deviation within milliseconds.)
 fn slow_cases(
     map: &tandem_core::map::Map,
     checker: &CollisionChecker,
     n: usize,
 ) -> Vec<tandem_core::cases::SampledCase> {
     let lattice = Lattice::new(checker, LatticeOptions::default());
-    sample_cases(map, checker, 400, 21, &SamplingOptions::default())
+    let prepared = PreparedMap::new(checker, Default::default());
+    let mut sweep = Sweep::new(checker, &prepared, SweepOptions::default()).unwrap();
+    sample_cases(map, checker, 2000, 21, &SamplingOptions::default())
         .unwrap()
         .into_iter()
-        .filter(|c| lattice.solve(&c.deviation().unwrap()).plan().is_none())
+        .filter(|c| {
+            let d = c.deviation().unwrap();
+            matches!(sweep.solve(&d, &Search::within(Duration::from_secs(10))).outcome, PlanOutcome::NoPlan { .. })
+                && lattice.solve(&d).plan().is_none()
+        })
         .take(n)
         .collect()
 }
@@ -227,7 +236,7 @@ fn slow_cases(
 fn killing_the_service_fires_every_monitor_once_and_a_restart_serves_the_same_clients() {
     let (map, checker) = checker();
     let slow = slow_cases(&map, &checker, 3);
-    assert_eq!(slow.len(), 3, "the built-in map has infeasible deviations");
+    assert_eq!(slow.len(), 3, "the built-in map has deviations that neither the sweep nor the lattice decides");
     let name = tandem_tests::unique_service("kill");
     // No budget cap: the infeasible deviations then stay in flight until their deadlines.
     let mut service = Service::start(&name, &["--max-budget-ms", "0"]);
