@@ -207,26 +207,31 @@ impl CollisionChecker {
     /// disc overlaps a blocking square somewhere on the way). Values above `r + 4·res` are
     /// capped there: the search looks no farther.
     pub fn exact_segment_disc_clearance(&self, a: Point2<f64>, b: Point2<f64>, r: f64) -> f64 {
+        self.segment_distance_within(a, b, r + 4.0 * self.res) - r
+    }
+
+    /// The exact distance from the segment `a → b` to the nearest blocking square where it is
+    /// below `limit`, else a value ≥ `limit` (the search looks no farther).
+    fn segment_distance_within(&self, a: Point2<f64>, b: Point2<f64>, limit: f64) -> f64 {
         if self.center_blocked(a) || self.center_blocked(b) {
-            return -r;
+            return 0.0;
         }
-        let cap = r + 4.0 * self.res;
         // The distance field bounds every point of the segment's cells from below.
         let lower = self.point_clearance(a).min(self.point_clearance(b)) - 0.5 * (b - a).norm();
-        if lower >= cap {
-            return lower - r;
+        if lower >= limit {
+            return lower;
         }
         let mid = Point2::from(0.5 * (a.coords + b.coords));
         let h = 0.5 * self.res;
-        let reach = 0.5 * (b - a).norm() + cap + h * std::f64::consts::SQRT_2;
-        let mut best = cap;
+        let reach = 0.5 * (b - a).norm() + limit + h * std::f64::consts::SQRT_2;
+        let mut best = limit;
         // Boundary cells suffice: the segment lies in free cells at its ends, so the nearest
         // blocking square has a free 8-neighbour (the same argument as the narrow phase).
         self.tiles.for_each_near(self, mid, reach, reach, |c| {
             best = best.min(segment_square_distance(a, b, c, h));
             true
         });
-        best - r
+        best
     }
 
     /// Whether a rectangle (centre, unit axis `u`, half length `hl` along it, half width
@@ -249,22 +254,7 @@ impl CollisionChecker {
     /// The exact distance from `p` to the nearest blocking square where it is below
     /// `limit`, else a value ≥ `limit` (the search looks no farther).
     pub fn exact_distance_within(&self, p: Point2<f64>, limit: f64) -> f64 {
-        if self.center_blocked(p) {
-            return 0.0;
-        }
-        let lower = self.point_clearance(p);
-        if lower >= limit {
-            return lower;
-        }
-        let h = 0.5 * self.res;
-        let reach = limit + h * std::f64::consts::SQRT_2;
-        let mut best = limit;
-        // Boundary cells suffice: p lies in a free cell (as in the narrow phase).
-        self.tiles.for_each_near(self, p, reach, reach, |c| {
-            best = best.min(segment_square_distance(p, p, c, h));
-            true
-        });
-        best
+        self.segment_distance_within(p, p, limit)
     }
 
     /// The footprint it checks.
