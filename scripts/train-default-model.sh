@@ -1,8 +1,13 @@
 #!/usr/bin/env bash
-# Reproduces the shipped GuidanceNet (models/default) from generated floor plans only:
-# 16 generated buildings (seeds 101-116), the last four held apart for validation.
-# Labels: RRT plans with 64 shortcut attempts (measured to guide the search better than the
-# lattice's least-rotation plans; see README).
+# Reproduces the shipped GuidanceNet (models/default): the map-prepared `cspace` network,
+# trained on the sweep's safest plans at the paper's scale.
+#
+# Data: 24 generated buildings (seeds 101-124) and the real floors in ../shared/maps (Intel
+# lab, UT ACES, the four UT GDC floors, Willow Garage at 5 cm), 64 windows × 25 starts × 10
+# paths each (the paper's protocol, SPEC §9): ~320 000 labelled samples. Generated buildings
+# 121-124 are held apart for validation; training stops when their angular error has not
+# improved for 4 epochs. Without ../shared/maps it uses the generated buildings only.
+#
 # Usage: scripts/train-default-model.sh [WORK_DIR]   (default target/default-model)
 # Then: cp WORK_DIR/model/model.{json,safetensors} models/default/ && cargo build --release
 set -euo pipefail
@@ -10,5 +15,13 @@ cd "$(dirname "$0")/.."
 work=${1:-target/default-model}
 cargo build --release -q --bin tandem
 bin=target/release/tandem
-$bin dataset --out "$work/data" --generated 16 --first-map-seed 101 --windows 25 --starts 25 --paths 4 --seed 1 --labels rrt
-$bin train --data "$work/data" --out "$work/model" --epochs 8 --seed 1
+maps=()
+for seed in $(seq 101 124); do maps+=("generated:seed=$seed"); done
+shared=../shared/maps
+for m in intel_lab/intel.yaml ut_aces/aces.yaml utexas_gdc/1.yaml utexas_gdc/2.yaml utexas_gdc/3.yaml \
+    utexas_gdc/4.yaml willow_garage/willow-full-0.05.yaml; do
+    if [[ -f "$shared/$m" ]]; then maps+=("$shared/$m"); else echo "note: $shared/$m missing, left out" >&2; fi
+done
+$bin dataset --out "$work/data" --maps "${maps[@]}" --windows 64 --starts 25 --paths 10 --labels sweep --seed 1
+$bin train --data "$work/data" --out "$work/model" --arch cspace --epochs 40 --patience 4 --batch 64 --seed 1 \
+    --val-maps generated:seed=121 generated:seed=122 generated:seed=123 generated:seed=124

@@ -1,28 +1,42 @@
-//! GuidanceNet at the planner's seam, with the shipped model on a real map: rendering the
-//! egocentric image, one batch-1 prediction (image included, as the guided planner pays
-//! it), and guided vs plain RRT on the same feasible 6 m deviations.
+//! GuidanceNet at the planner's seam, with the shipped model on a real map: its inputs (the
+//! prepared map's step masks, or the paper's egocentric image), one batch-1 prediction
+//! (inputs included, as the guided planner pays it), and guided vs plain RRT on the same
+//! feasible 6 m deviations. The map's preparation time and memory are printed first.
 //!
 //! `cargo bench -p tandem-benches --bench guidance` (uses `../shared/maps/intel_lab/intel.yaml`,
-//! or `TANDEM_BENCH_MAP`; the built-in floor plan when neither exists).
+//! or `TANDEM_BENCH_MAP`; the built-in floor plan when neither exists; the model in the
+//! directory `TANDEM_BENCH_MODEL` instead of the shipped one when that is set).
 
 #![allow(clippy::expect_used)] // a benchmark without its setup has nothing to measure
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Duration;
-use tandem::guidance::{NetPredictor, default_model, local_image};
+use tandem::guidance::{NetPredictor, load_model, local_image, step_masks};
 use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::planner::{Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, RrtOptions, Search};
+use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
 
 fn benches(c: &mut Criterion) {
     let map = tandem_benches::bench_map("../shared/maps/intel_lab/intel.yaml");
     let checker =
         CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).expect("valid checker");
-    let model = default_model().expect("the shipped model loads");
-    let predictor = NetPredictor { model: &model, map: &map };
+    let model_dir = std::env::var_os("TANDEM_BENCH_MODEL").map(std::path::PathBuf::from);
+    let model = load_model(model_dir.as_deref()).expect("the model loads");
+    let started = std::time::Instant::now();
+    let prepared = PreparedMap::new(&checker, Default::default());
+    prepared.prepare_all();
+    let stats = prepared.stats();
+    eprintln!(
+        "map prepared in {:.0} ms, {:.1} MB; model: `{}`",
+        started.elapsed().as_secs_f64() * 1e3,
+        stats.bytes as f64 / 1e6,
+        model.config().arch.name()
+    );
+    let predictor = NetPredictor { model: &model, map: &map, prepared: Some(&prepared) };
     let lattice = Lattice::new(&checker, LatticeOptions::default());
     let options = SamplingOptions { lengths: vec![6], ..SamplingOptions::default() };
     let deviations: Vec<_> = sample_cases(&map, &checker, 60, 3, &options)
@@ -33,6 +47,12 @@ fn benches(c: &mut Criterion) {
         .collect();
     assert!(!deviations.is_empty(), "no feasible 6 m deviation");
     let mut i = 0;
+    c.bench_function("step_masks", |b| {
+        b.iter(|| {
+            i = (i + 1) % deviations.len();
+            black_box(step_masks(&prepared, deviations[i].path().points()))
+        })
+    });
     c.bench_function("egocentric_image", |b| {
         b.iter(|| {
             i = (i + 1) % deviations.len();

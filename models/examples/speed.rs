@@ -52,11 +52,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let only = std::env::var("SPEED_ONLY").unwrap_or_default();
     if only != "train" {
         let (med, p95) = time_calls(2000, || {
-            let _ = std::hint::black_box(model.predict(&image, theta0, &path6));
+            let _ = std::hint::black_box(model.predict(tandem_models::MapInput::Image(&image), theta0, &path6));
         });
         println!("inference T=6 (predict): median {med:.3} ms, p95 {p95:.3} ms");
         let (med1, p951) = time_calls(2000, || {
-            let _ = std::hint::black_box(model.predict(&image, theta0, &path6[..1]));
+            let _ = std::hint::black_box(model.predict(tandem_models::MapInput::Image(&image), theta0, &path6[..1]));
         });
         println!("inference T=1 (predict): median {med1:.3} ms, p95 {p951:.3} ms");
         let (medc, p95c) = time_calls(2000, || {

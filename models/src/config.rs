@@ -5,10 +5,38 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Which network reads the map.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Arch {
+    /// The paper's (SPEC §8): a CNN turns the egocentric image into f, which enters every
+    /// LSTM step. The image is rendered per query, so the CNN runs per query.
+    #[default]
+    Paper,
+    /// Map-prepared: no image and no CNN. Step t reads the free-orientation masks of the map
+    /// prepared at load ([`crate::features::StepMasks`]) at p_h(t), turned into a θ0-relative
+    /// profile of `orientation_bins` bins per plane ([`crate::features::orientation_profile`]),
+    /// so that a query costs a few cell reads and the LSTM.
+    Cspace,
+}
+
+impl Arch {
+    /// The name used on command lines and in model cards.
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Paper => "paper",
+            Arch::Cspace => "cspace",
+        }
+    }
+}
+
 /// Architecture of GuidanceNet (SPEC §8). `Default` is the paper's network.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GuidanceNetConfig {
+    /// Which network reads the map; the CNN fields below are unused by [`Arch::Cspace`].
+    #[serde(default)]
+    pub arch: Arch,
     /// Side of the square input image, in pixels.
     pub image_side: usize,
     /// Filters of the first 3×3 convolution.
@@ -23,11 +51,16 @@ pub struct GuidanceNetConfig {
     pub lstm_hidden: usize,
     /// Largest number of path vertices a query may have (SPEC §5: 64 points).
     pub max_steps: usize,
+    /// [`Arch::Cspace`]: bins of the θ0-relative orientation profile per mask plane (divides
+    /// [`MASK_BINS`], at least 4); 0 for the paper's network.
+    #[serde(default)]
+    pub orientation_bins: usize,
 }
 
 impl Default for GuidanceNetConfig {
     fn default() -> Self {
         Self {
+            arch: Arch::Paper,
             image_side: 30,
             conv1_filters: 32,
             conv2_filters: 64,
@@ -35,6 +68,7 @@ impl Default for GuidanceNetConfig {
             pool: 4,
             lstm_hidden: 64,
             max_steps: 64,
+            orientation_bins: 0,
         }
     }
 }
@@ -43,8 +77,12 @@ impl Default for GuidanceNetConfig {
 /// size bounded, the shapes derived from it cannot overflow (`feature_len` ≤ 2^36).
 pub const MAX_SIZE: usize = 4096;
 
-/// Per-step inputs beside the image features: θ0 encoding (2) and the position (2).
+/// Per-step inputs every network has: θ0 encoding (2) and the position (2).
 pub const STEP_INPUTS: usize = 4;
+/// Orientation bins of a prepared map's cell masks (bit b: the bin centred at −π + (b + ½)·2π/256).
+pub const MASK_BINS: usize = 256;
+/// Mask planes per step (see [`crate::features::StepMasks`]).
+pub const MASK_PLANES: usize = 3;
 /// Outputs per step: (cos, sin) of θ(t) − θ0.
 pub const STEP_OUTPUTS: usize = 2;
 
@@ -74,9 +112,31 @@ pub enum ConfigError {
         /// Configured pool.
         pool: usize,
     },
+    /// The orientation profile's bins do not fit the arch.
+    #[error(
+        "network config: orientation_bins {0} must divide {MASK_BINS} and be at least 4 for `cspace`, and 0 for `paper`"
+    )]
+    OrientationBins(usize),
 }
 
 impl GuidanceNetConfig {
+    /// The map-prepared network: 16 bins (22.5°) per plane, 16 hidden units per direction.
+    /// Sized for the 50 µs inference budget on a 2-core VM (batch-1 prediction, T = 7,
+    /// measured after 8 epochs on the same 1 163 samples: H 16 / 16 bins 28 µs, 19.2°
+    /// validation error; H 32 / 8 bins 43 µs, 18.0°; H 32 / 16 bins 67 µs, 16.9°; H 64 /
+    /// 32 bins ~250 µs).
+    pub fn cspace() -> Self {
+        Self { arch: Arch::Cspace, orientation_bins: 16, lstm_hidden: 16, ..Self::default() }
+    }
+
+    /// The default network of `arch`.
+    pub fn for_arch(arch: Arch) -> Self {
+        match arch {
+            Arch::Paper => Self::default(),
+            Arch::Cspace => Self::cspace(),
+        }
+    }
+
     /// Checks that every size is usable; call before building or loading a network.
     pub fn validate(&self) -> Result<(), ConfigError> {
         for (name, v) in [
@@ -98,6 +158,14 @@ impl GuidanceNetConfig {
         let shrink = 2 * (self.kernel - 1);
         if self.image_side < shrink + self.pool {
             return Err(ConfigError::ImageTooSmall { side: self.image_side, kernel: self.kernel, pool: self.pool });
+        }
+        let bins = self.orientation_bins;
+        let bins_ok = match self.arch {
+            Arch::Paper => bins == 0,
+            Arch::Cspace => bins >= 4 && MASK_BINS.is_multiple_of(bins),
+        };
+        if !bins_ok {
+            return Err(ConfigError::OrientationBins(bins));
         }
         Ok(())
     }
@@ -138,14 +206,35 @@ impl GuidanceNetConfig {
         self.crop_side() + 1 - self.kernel
     }
 
-    /// Length of the image feature vector f (64·6·6 = 2304 for the paper).
+    /// Length of the image feature vector f (64·6·6 = 2304 for the paper; 0 without a CNN).
     pub fn feature_len(&self) -> usize {
-        self.conv2_filters * self.pooled_side() * self.pooled_side()
+        match self.arch {
+            Arch::Paper => self.conv2_filters * self.pooled_side() * self.pooled_side(),
+            Arch::Cspace => 0,
+        }
     }
 
-    /// Width of the LSTM input z_t = [f, θ0 encoding, p_h(t)] (2308 for the paper).
+    /// Length of the per-step orientation profile (0 for the paper).
+    pub fn profile_len(&self) -> usize {
+        match self.arch {
+            Arch::Paper => 0,
+            Arch::Cspace => MASK_PLANES * self.orientation_bins,
+        }
+    }
+
+    /// Inputs that change with the step: θ0 encoding, p_h(t) and the profile.
+    pub fn step_input_len(&self) -> usize {
+        STEP_INPUTS + self.profile_len()
+    }
+
+    /// Width of the LSTM input z_t = [f, θ0 encoding, p_h(t), profile] (2308 for the paper).
     pub fn lstm_input_len(&self) -> usize {
-        self.feature_len() + STEP_INPUTS
+        self.feature_len() + self.step_input_len()
+    }
+
+    /// Whether the network reads an image through the CNN.
+    pub fn has_cnn(&self) -> bool {
+        self.arch == Arch::Paper
     }
 
     /// Whether conv2 runs as Winograd F(2×2, 3×3) (3×3 kernel, even output side), else
@@ -299,6 +388,20 @@ mod tests {
         ] {
             assert!(matches!(c.validate(), Err(ConfigError::TooLarge { .. })), "{c:?}");
         }
+    }
+
+    #[test]
+    fn cspace_shapes() {
+        let c = GuidanceNetConfig::cspace();
+        c.validate().unwrap();
+        assert_eq!(c.feature_len(), 0);
+        assert_eq!(c.lstm_input_len(), 4 + 3 * 16);
+        for bins in [0, 3, 12, 512] {
+            let bad = GuidanceNetConfig { orientation_bins: bins, ..GuidanceNetConfig::cspace() };
+            assert_eq!(bad.validate(), Err(ConfigError::OrientationBins(bins)));
+        }
+        let paper_with_bins = GuidanceNetConfig { orientation_bins: 32, ..Default::default() };
+        assert!(paper_with_bins.validate().is_err());
     }
 
     #[test]

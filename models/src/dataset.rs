@@ -10,12 +10,14 @@
 //! | `paths` | F32 | `[N, max_steps, 2]` | p_h(t) in the egocentric frame, **metres** (not scaled), zero-padded |
 //! | `labels` | F32 | `[N, max_steps]` | world θ at each vertex, unwrapped, zero-padded |
 //! | `map_index` | U32 | `[N]` | index into the manifest's `maps` of the building the sample was cut from (optional on read: 0) |
+//! | `step_masks` | U8 | `[V, 96]` | the [`StepMasks`] of every vertex (V = Σ `path_len`, sample after sample, each mask's u64 words little-endian), which the map-prepared network reads; absent from datasets made without them |
 //!
 //! Positions are stored unscaled so that the position scale stays a model choice; images
 //! are stored already rendered, so the pixel size and frame are fixed by the manifest's
 //! input conventions.
 
 use crate::config::InputConventions;
+use crate::features::StepMasks;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -40,6 +42,8 @@ pub struct Sample {
     /// Index into [`Manifest::maps`] of the building the sample was cut from, so that
     /// validation can hold whole buildings apart.
     pub map_index: u32,
+    /// The prepared map's masks at every vertex (the map-prepared network's input), or none.
+    pub step_masks: Vec<StepMasks>,
 }
 
 impl Sample {
@@ -55,7 +59,19 @@ impl Sample {
                 [(c * dx + s * dy) as f32, (-s * dx + c * dy) as f32]
             })
             .collect();
-        Self { image, theta0: theta0 as f32, path, labels: labels.iter().map(|&l| l as f32).collect(), map_index: 0 }
+        Self {
+            image,
+            theta0: theta0 as f32,
+            path,
+            labels: labels.iter().map(|&l| l as f32).collect(),
+            map_index: 0,
+            step_masks: Vec::new(),
+        }
+    }
+
+    /// The same sample with the masks at its vertices.
+    pub fn with_step_masks(self, step_masks: Vec<StepMasks>) -> Self {
+        Self { step_masks, ..self }
     }
 
     /// The same sample, marked as cut from building `map_index` of the manifest.
@@ -76,6 +92,9 @@ impl Sample {
         }
         if self.labels.len() != self.path.len() {
             return Err(SampleError::LabelCount { labels: self.labels.len(), vertices: self.path.len() });
+        }
+        if !self.step_masks.is_empty() && self.step_masks.len() != self.path.len() {
+            return Err(SampleError::MaskCount { masks: self.step_masks.len(), vertices: self.path.len() });
         }
         let finite = self.theta0.is_finite()
             && self.path.iter().flatten().all(|v| v.is_finite())
@@ -117,10 +136,21 @@ pub enum SampleError {
         /// Vertices.
         vertices: usize,
     },
+    /// Step masks, but not one per vertex.
+    #[error("{masks} step masks for {vertices} vertices")]
+    MaskCount {
+        /// Masks.
+        masks: usize,
+        /// Vertices.
+        vertices: usize,
+    },
     /// NaN or infinity.
     #[error("a value is not finite")]
     NotFinite,
 }
+
+/// Bytes of one vertex's [`StepMasks`] in a shard.
+const MASK_BYTES: usize = std::mem::size_of::<StepMasks>();
 
 /// One entry of [`Manifest::shards`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -359,9 +389,17 @@ impl ShardWriter {
         }
         let paths: Vec<u8> = paths.iter().flat_map(|v| v.to_le_bytes()).collect();
         let labels: Vec<u8> = labels.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let with_masks = self.pending.iter().filter(|s| !s.step_masks.is_empty()).count();
+        if with_masks != 0 && with_masks != n {
+            let problem = format!("{with_masks} of {n} samples have step masks: all or none must");
+            return Err(DatasetError::Tensor { path, name: "step_masks", problem });
+        }
+        let masks: Vec<u8> =
+            self.pending.iter().flat_map(|s| &s.step_masks).flatten().flat_map(|w| w.to_le_bytes()).collect();
+        let vertices: usize = self.pending.iter().map(|s| s.step_masks.len()).sum();
         let ser =
             |e: safetensors::SafeTensorError| DatasetError::Serialise { path: path.clone(), reason: e.to_string() };
-        let views = vec![
+        let mut views = vec![
             ("images", TensorView::new(Dtype::U8, vec![n, side, side], &images).map_err(ser)?),
             ("theta0", TensorView::new(Dtype::F32, vec![n], &theta0).map_err(ser)?),
             ("path_len", TensorView::new(Dtype::U32, vec![n], &lens).map_err(ser)?),
@@ -369,6 +407,9 @@ impl ShardWriter {
             ("labels", TensorView::new(Dtype::F32, vec![n, m], &labels).map_err(ser)?),
             ("map_index", TensorView::new(Dtype::U32, vec![n], &map_index).map_err(ser)?),
         ];
+        if with_masks != 0 {
+            views.push(("step_masks", TensorView::new(Dtype::U8, vec![vertices, MASK_BYTES], &masks).map_err(ser)?));
+        }
         let buf = safetensors::serialize(views, None).map_err(ser)?;
         std::fs::write(&path, buf).map_err(io(&path))?;
         self.shards.push(ShardInfo { file, samples: n });
@@ -508,6 +549,14 @@ fn u32s(b: &[u8]) -> Vec<u32> {
     b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
+fn parse_masks(bytes: &[u8]) -> StepMasks {
+    let mut m: StepMasks = Default::default();
+    for (w, chunk) in m.iter_mut().zip(bytes.chunks_exact(8)) {
+        *w = u64::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3], chunk[4], chunk[5], chunk[6], chunk[7]]);
+    }
+    m
+}
+
 fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let st = SafeTensors::deserialize(&bytes)
@@ -531,6 +580,14 @@ fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetEr
     } else {
         vec![0; n]
     };
+    let masks = if st.names().contains(&"step_masks") {
+        let vertices = lens.iter().map(|&l| l as usize).sum::<usize>();
+        let bytes = tensor(&st, path, "step_masks", Dtype::U8, &[vertices, MASK_BYTES])?;
+        Some(bytes.chunks_exact(MASK_BYTES).map(parse_masks).collect::<Vec<_>>())
+    } else {
+        None
+    };
+    let mut next_vertex = 0usize;
     let mut out = Vec::with_capacity(n);
     for (i, ((image, &th), &len)) in images.chunks_exact(side * side).zip(&theta0).zip(&lens).enumerate() {
         let len = len as usize;
@@ -544,7 +601,9 @@ fn read_shard(path: &Path, manifest: &Manifest) -> Result<Vec<Sample>, DatasetEr
             path: paths[i * m * 2..(i * m + len) * 2].chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
             labels: labels[i * m..i * m + len].to_vec(),
             map_index: map_index[i],
+            step_masks: masks.as_ref().map_or(Vec::new(), |all| all[next_vertex..next_vertex + len].to_vec()),
         };
+        next_vertex += len;
         sample.validate(side, m).map_err(|source| DatasetError::Sample {
             path: path.to_path_buf(),
             index: i,

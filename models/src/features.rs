@@ -11,8 +11,52 @@
 //! row index grows with *decreasing* y' (row 0 is the far left). The centre of pixel (r, c) is
 //! x' = (c + ½ − side/2)·px, y' = (side/2 − r − ½)·px, so p_h(0) sits at the image centre.
 
-use crate::config::{InputConventions, Theta0Input};
-use std::f64::consts::PI;
+use crate::config::{InputConventions, MASK_BINS, MASK_PLANES, Theta0Input};
+use std::f64::consts::{PI, TAU};
+
+/// Words of one plane of [`StepMasks`].
+pub const MASK_WORDS: usize = MASK_BINS / 64;
+
+/// What the map-prepared network ([`crate::config::Arch::Cspace`]) reads at one path vertex:
+/// [`MASK_PLANES`] world-frame orientation masks of [`MASK_BINS`] bits, plane p in words
+/// `p·4 .. p·4 + 4`, bit b % 64 of a plane's word b / 64 = the bin centred at −π + (b + ½)·2π/256 (bins
+/// tile [−π, π)).
+/// The planes, as the service fills them from its prepared map: (0) orientations certainly
+/// clear by the prepared "wide" clearance with the human at p_h(t); (1) orientations that may
+/// be free there (the rest are certainly blocked); (2) plane 1 intersected over the path from
+/// the previous vertex to this one (at the start: plane 1).
+pub type StepMasks = [u64; MASK_PLANES * MASK_WORDS];
+
+/// The θ0-relative profile of one vertex's masks: for each plane, `bins` values, value j the
+/// fraction of set mask bits among the 256/`bins` centred on θ0 + j·2π/`bins` (the groups are
+/// placed to the mask bin holding θ0, ≤ 1.5° off). Relative to θ0 like the egocentric image, so a rotated
+/// building gives the same profile. `bins` must divide 256 and be ≥ 4 (checked by
+/// [`crate::GuidanceNetConfig::validate`]); `out` holds `MASK_PLANES · bins` values.
+pub fn orientation_profile(masks: &StepMasks, theta0: f64, bins: usize, out: &mut [f32]) {
+    let group = MASK_BINS / bins.max(1);
+    let width = TAU / MASK_BINS as f64;
+    // The mask bin holding θ0, then back half a group: relative bin j starts there + j·group.
+    let nearest = ((theta0 + PI).rem_euclid(TAU) / width) as usize % MASK_BINS;
+    let start = (nearest + MASK_BINS - group / 2) % MASK_BINS;
+    let field = if group >= 64 { u64::MAX } else { (1u64 << group) - 1 };
+    let scale = 1.0 / group as f32;
+    for (plane, values) in masks.chunks_exact(MASK_WORDS).zip(out.chunks_exact_mut(bins)) {
+        let rotated = rotate_right(plane, start);
+        for (j, v) in values.iter_mut().enumerate() {
+            let bit = j * group;
+            *v = ((rotated[bit / 64] >> (bit % 64)) & field).count_ones() as f32 * scale;
+        }
+    }
+}
+
+/// Bit i of the result is bit (i + by) mod 256 of `m`.
+fn rotate_right(m: &[u64], by: usize) -> [u64; MASK_WORDS] {
+    let (w, b) = (by / 64, by % 64);
+    std::array::from_fn(|i| {
+        let lo = m[(w + i) % MASK_WORDS];
+        if b == 0 { lo } else { (lo >> b) | (m[(w + i + 1) % MASK_WORDS] << (64 - b)) }
+    })
+}
 
 /// Samples world-frame occupancy into the egocentric image (see the module docs for layout).
 ///
@@ -144,6 +188,31 @@ pub fn decode_angles(outputs: &[[f32; 2]], theta0: f64) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_profile_is_relative_to_theta0() {
+        let bins = 32;
+        let group = MASK_BINS / bins;
+        let mut masks: StepMasks = [0; MASK_PLANES * MASK_WORDS];
+        // Plane 1: the mask bins of world angle 1.0 + π/2 ± half a group.
+        let centre = ((1.0 + PI / 2.0 + PI) / (TAU / MASK_BINS as f64)) as usize;
+        for b in centre - group / 2..centre + group / 2 {
+            masks[MASK_WORDS + b / 64] |= 1 << (b % 64);
+        }
+        let mut out = vec![0f32; MASK_PLANES * bins];
+        orientation_profile(&masks, 1.0, bins, &mut out);
+        assert!(out[..bins].iter().all(|&v| v == 0.0));
+        assert!(out[2 * bins..].iter().all(|&v| v == 0.0));
+        let plane1 = &out[bins..2 * bins];
+        assert!(plane1[bins / 4] >= 0.75, "{plane1:?}");
+        assert!((plane1.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        // The same masks seen from θ0 + 2π, and from θ0 − π/2 (shifted by a quarter turn).
+        let mut again = vec![0f32; MASK_PLANES * bins];
+        orientation_profile(&masks, 1.0 + TAU, bins, &mut again);
+        assert_eq!(out, again);
+        orientation_profile(&masks, 1.0 + PI / 2.0, bins, &mut again);
+        assert!(again[bins] >= 0.75, "{again:?}");
+    }
 
     #[test]
     fn wrap_is_half_open() {

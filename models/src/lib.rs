@@ -26,10 +26,10 @@ pub mod params;
 pub mod train;
 pub mod winograd;
 
-pub use config::{GuidanceNetConfig, InputConventions};
+pub use config::{Arch, GuidanceNetConfig, InputConventions};
 pub use dataset::{DatasetError, DatasetInfo, Manifest, Sample, ShardWriter, read_dataset, read_datasets};
-pub use features::{decode_angles, egocentric_image, encode_path};
-pub use infer::GuidanceModel;
+pub use features::{StepMasks, decode_angles, egocentric_image, encode_path, orientation_profile};
+pub use infer::{GuidanceModel, MapInput};
 pub use model_dir::{InputError, ModelCard, ModelError, SaveError};
 pub use net::GuidanceNet;
 pub use train::{EpochReport, TrainConfig, TrainError, TrainProgress, TrainedModel, train};

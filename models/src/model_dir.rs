@@ -156,6 +156,25 @@ pub enum InputError {
         /// Image side.
         side: usize,
     },
+    /// The input is not what the model's architecture reads (an image for `paper`,
+    /// masks for `cspace`).
+    #[error("this `{arch}` model reads {expected}, not {given}")]
+    WrongInput {
+        /// The model's architecture.
+        arch: &'static str,
+        /// What it reads.
+        expected: &'static str,
+        /// What was given.
+        given: &'static str,
+    },
+    /// Not one set of masks per path vertex.
+    #[error("{found} step masks for a path of {vertices} vertices")]
+    MaskCount {
+        /// Masks given.
+        found: usize,
+        /// Path vertices.
+        vertices: usize,
+    },
 }
 
 /// Weights by name: shape and row-major values.

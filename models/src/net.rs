@@ -1,8 +1,10 @@
 //! GuidanceNet's training graph (SPEC §8), built from candle ops so that autograd works.
 //!
-//! CNN: two 3×3 stride-1 convolutions (32, 64 filters) with ReLU and one max-pool → f.
-//! At each step z_t = [f, θ0 encoding, p_h(t)] feeds a bidirectional LSTM; a linear head on
-//! both directions' hidden states gives (cos, sin) of θ(t) − θ0.
+//! The paper's network: two 3×3 stride-1 convolutions (32, 64 filters) with ReLU and one
+//! max-pool → f. At each step z_t = [f, θ0 encoding, p_h(t)] feeds a bidirectional LSTM; a
+//! linear head on both directions' hidden states gives (cos, sin) of θ(t) − θ0. The
+//! map-prepared network ([`crate::config::Arch::Cspace`]) has no CNN: z_t = [θ0 encoding,
+//! p_h(t), orientation profile at p_h(t)], the same LSTM and head.
 //!
 //! Where the time goes and what is done about it:
 //! - conv1 (+ bias + ReLU) is one fused op, one gemm over the whole batch's im2col
@@ -18,29 +20,27 @@
 //! - the four gates of a step come from one `[B, H] × [H, 4H]` matmul.
 
 use crate::batch::Batch;
-use crate::config::{GuidanceNetConfig, STEP_INPUTS, STEP_OUTPUTS};
+use crate::config::{GuidanceNetConfig, STEP_OUTPUTS};
 use crate::ops::{Conv1, Im2Col, MaxPool};
 use crate::params::{WeightList, init_params, param_shapes};
 use crate::winograd;
 use candle_core::{Device, Result, Tensor, Var};
 use std::collections::HashMap;
 
-/// Index of each variable in [`GuidanceNet::vars`].
-mod ix {
-    pub const CONV1_W: usize = 0;
-    pub const CONV1_B: usize = 1;
-    pub const CONV2_W: usize = 2;
-    pub const CONV2_B: usize = 3;
+/// Internal names of the variables that differ from PyTorch's.
+mod name {
     /// `[F, 8H]`: both directions' image-feature columns of `W_ih`, transposed (forward
     /// direction's gates first). Kept transposed so that the product with f needs no
     /// transpose node, whose gradient would cost another 4.7 MB zero-and-add per step.
-    pub const FEATURE_PROJ: usize = 4;
-    /// `[8H, 4]`: both directions' per-step columns of `W_ih`.
-    pub const STEP_PROJ: usize = 5;
-    /// Then per direction (forward, reverse): `W_hh`, `b_ih`, `b_hh`.
-    pub const DIR: [usize; 2] = [6, 9];
-    pub const HEAD_W: usize = 12;
-    pub const HEAD_B: usize = 13;
+    /// Only with a CNN.
+    pub const FEATURE_PROJ: &str = "lstm.feature_proj";
+    /// `[8H, step_input_len]`: both directions' per-step columns of `W_ih`.
+    pub const STEP_PROJ: &str = "lstm.step_proj";
+    /// Per direction (forward, reverse): `W_hh`.
+    pub const W_HH: [&str; 2] = ["lstm.weight_hh_l0", "lstm.weight_hh_l0_reverse"];
+    /// Per direction: `b_ih`, `b_hh`.
+    pub const BIASES: [[&str; 2]; 2] =
+        [["lstm.bias_ih_l0", "lstm.bias_hh_l0"], ["lstm.bias_ih_l0_reverse", "lstm.bias_hh_l0_reverse"]];
 }
 
 /// GuidanceNet with trainable variables.
@@ -52,7 +52,8 @@ mod ix {
 #[derive(Debug, Clone)]
 pub struct GuidanceNet {
     cfg: GuidanceNetConfig,
-    /// All variables in [`ix`] order, with their (internal) names.
+    /// All variables with their (internal) names: the convolutions (with a CNN), the
+    /// projections of [`name`], then PyTorch's LSTM and head tensors.
     vars: Vec<(String, Var)>,
 }
 
@@ -84,22 +85,23 @@ impl GuidanceNet {
             let shape = shapes.get(name).map(Vec::as_slice).unwrap_or(&[]);
             pt(tensors, name, shape)
         };
-        let fl = cfg.feature_len();
+        let (fl, sl) = (cfg.feature_len(), cfg.step_input_len());
         let (wf, wr) = (get("lstm.weight_ih_l0")?, get("lstm.weight_ih_l0_reverse")?);
         let mut vars = Vec::with_capacity(14);
         let mut push = |name: &str, t: Tensor| -> Result<()> {
             vars.push((name.to_string(), Var::from_tensor(&t.contiguous()?)?));
             Ok(())
         };
-        for name in ["conv1.weight", "conv1.bias", "conv2.weight", "conv2.bias"] {
-            push(name, get(name)?.clone())?;
+        if cfg.has_cnn() {
+            for name in ["conv1.weight", "conv1.bias", "conv2.weight", "conv2.bias"] {
+                push(name, get(name)?.clone())?;
+            }
+            push(name::FEATURE_PROJ, Tensor::cat(&[wf.narrow(1, 0, fl)?, wr.narrow(1, 0, fl)?], 0)?.t()?)?;
         }
-        push("lstm.feature_proj", Tensor::cat(&[wf.narrow(1, 0, fl)?, wr.narrow(1, 0, fl)?], 0)?.t()?)?;
-        push("lstm.step_proj", Tensor::cat(&[wf.narrow(1, fl, STEP_INPUTS)?, wr.narrow(1, fl, STEP_INPUTS)?], 0)?)?;
-        for suffix in ["", "_reverse"] {
-            for part in ["weight_hh_l0", "bias_ih_l0", "bias_hh_l0"] {
-                let name = format!("lstm.{part}{suffix}");
-                push(&name, get(&name)?.clone())?;
+        push(name::STEP_PROJ, Tensor::cat(&[wf.narrow(1, fl, sl)?, wr.narrow(1, fl, sl)?], 0)?)?;
+        for d in 0..2 {
+            for name in [name::W_HH[d], name::BIASES[d][0], name::BIASES[d][1]] {
+                push(name, get(name)?.clone())?;
             }
         }
         push("head.weight", get("head.weight")?.clone())?;
@@ -115,13 +117,12 @@ impl GuidanceNet {
             let t = match name.as_str() {
                 "lstm.weight_ih_l0" | "lstm.weight_ih_l0_reverse" => {
                     let d = usize::from(name.ends_with("_reverse"));
-                    Tensor::cat(
-                        &[
-                            self.var(ix::FEATURE_PROJ)?.narrow(1, d * g4, g4)?.t()?,
-                            self.var(ix::STEP_PROJ)?.narrow(0, d * g4, g4)?,
-                        ],
-                        1,
-                    )?
+                    let steps = self.var(name::STEP_PROJ)?.narrow(0, d * g4, g4)?;
+                    if self.cfg.has_cnn() {
+                        Tensor::cat(&[self.var(name::FEATURE_PROJ)?.narrow(1, d * g4, g4)?.t()?, steps], 1)?
+                    } else {
+                        steps
+                    }
                 }
                 _ => self
                     .vars
@@ -148,56 +149,64 @@ impl GuidanceNet {
         &self.vars
     }
 
-    fn var(&self, i: usize) -> Result<&Var> {
-        self.vars.get(i).map(|(_, v)| v).ok_or_else(|| candle_core::Error::Msg(format!("variable {i} missing")))
+    fn var(&self, name: &str) -> Result<&Var> {
+        self.vars
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v)
+            .ok_or_else(|| candle_core::Error::Msg(format!("variable {name} missing")))
     }
 
     /// Image features f: `[B, F]`, channel-major (PyTorch's flatten of `[B, C, H, W]`).
     pub fn features(&self, batch: &Batch) -> Result<Tensor> {
         let c = &self.cfg;
+        let Some(cols1) = &batch.cols1 else { candle_core::bail!("features: the batch has no images") };
         let (c1, c2, k) = (c.conv1_filters, c.conv2_filters, c.kernel);
         let (h1, r, ps, b) = (c.conv1_side(), c.pooled_region_side(), c.pooled_side(), batch.b);
-        let w1 = self.var(ix::CONV1_W)?.reshape((c1, k * k))?;
-        let y1 = w1.apply_op2(self.var(ix::CONV1_B)?, Conv1 { cols: batch.cols1.clone() })?;
+        let w1 = self.var("conv1.weight")?.reshape((c1, k * k))?;
+        let y1 = w1.apply_op2(self.var("conv1.bias")?, Conv1 { cols: cols1.clone() })?;
         let pooled = if c.uses_winograd() {
-            let u = winograd::transform_kernel(self.var(ix::CONV2_W)?)?;
+            let u = winograd::transform_kernel(self.var("conv2.weight")?)?;
             let op = winograd::Conv2Pool::new(winograd::WinogradShape { c: c1, b, r }, c2, c.pool);
             y1.apply_op2(&u, op)?
         } else {
             let cols2 = y1.apply_op1(Im2Col { c: c1, b, h: h1, w: h1, k })?;
-            let y2 = self.var(ix::CONV2_W)?.reshape((c2, c1 * k * k))?.matmul(&cols2)?;
+            let y2 = self.var("conv2.weight")?.reshape((c2, c1 * k * k))?.matmul(&cols2)?;
             y2.apply_op1(MaxPool { n: c2 * b, h: r, w: r, p: c.pool })?
         };
         let pooled =
-            pooled.reshape((c2, b, ps * ps))?.broadcast_add(&self.var(ix::CONV2_B)?.reshape((c2, 1, 1))?)?.relu()?;
+            pooled.reshape((c2, b, ps * ps))?.broadcast_add(&self.var("conv2.bias")?.reshape((c2, 1, 1))?)?.relu()?;
         pooled.transpose(0, 1)?.contiguous()?.reshape((b, c2 * ps * ps))
     }
 
     /// Forward pass: `[T, B, 2]`, (cos, sin) of θ(t) − θ0 (not normalised).
     pub fn forward(&self, batch: &Batch) -> Result<Tensor> {
-        let f = self.features(batch)?;
         let (t, b) = (batch.t, batch.b);
         let hid = self.cfg.lstm_hidden;
         let mut bias = Vec::with_capacity(2);
-        for d in ix::DIR {
-            bias.push((self.var(d + 1)?.as_tensor() + self.var(d + 2)?.as_tensor())?);
+        for [bi, bh] in name::BIASES {
+            bias.push((self.var(bi)?.as_tensor() + self.var(bh)?.as_tensor())?);
         }
         let bias = Tensor::cat(&bias, 0)?;
-        let pf = f.matmul(self.var(ix::FEATURE_PROJ)?.as_tensor())?; // [B, 8H]: once per sample
-        let px = batch.steps.reshape((t * b, STEP_INPUTS))?.matmul(&self.var(ix::STEP_PROJ)?.t()?)?.reshape((
-            t,
-            b,
-            8 * hid,
-        ))?;
-        let pre = px.broadcast_add(&(pf.broadcast_add(&bias)?).unsqueeze(0)?)?;
-        let [df, dr] = ix::DIR;
-        let hs_f = run_direction(&pre.narrow(2, 0, 4 * hid)?.contiguous()?, self.var(df)?, hid, false)?;
-        let hs_r = run_direction(&pre.narrow(2, 4 * hid, 4 * hid)?.contiguous()?, self.var(dr)?, hid, true)?;
+        let width = self.cfg.step_input_len();
+        let px =
+            batch.steps.reshape((t * b, width))?.matmul(&self.var(name::STEP_PROJ)?.t()?)?.reshape((t, b, 8 * hid))?;
+        let per_sample = if self.cfg.has_cnn() {
+            let f = self.features(batch)?;
+            let pf = f.matmul(self.var(name::FEATURE_PROJ)?.as_tensor())?; // [B, 8H]: once per sample
+            pf.broadcast_add(&bias)?
+        } else {
+            bias.unsqueeze(0)?
+        };
+        let pre = px.broadcast_add(&per_sample.unsqueeze(0)?)?;
+        let [wf, wr] = name::W_HH;
+        let hs_f = run_direction(&pre.narrow(2, 0, 4 * hid)?.contiguous()?, self.var(wf)?, hid, false)?;
+        let hs_r = run_direction(&pre.narrow(2, 4 * hid, 4 * hid)?.contiguous()?, self.var(wr)?, hid, true)?;
         let h = Tensor::cat(&[Tensor::stack(&hs_f, 0)?, Tensor::stack(&hs_r, 0)?], 2)?;
         let out = h
             .reshape((t * b, 2 * hid))?
-            .matmul(&self.var(ix::HEAD_W)?.t()?)?
-            .broadcast_add(self.var(ix::HEAD_B)?.as_tensor())?;
+            .matmul(&self.var("head.weight")?.t()?)?
+            .broadcast_add(self.var("head.bias")?.as_tensor())?;
         out.reshape((t, b, STEP_OUTPUTS))
     }
 

@@ -13,16 +13,17 @@ use rand_chacha::ChaCha8Rng;
 /// Named weights in PyTorch layout: (name, shape, row-major values), in [`param_shapes`] order.
 pub type WeightList = Vec<(String, Vec<usize>, Vec<f32>)>;
 
-/// Name and shape of every tensor, in a fixed order.
+/// Name and shape of every tensor, in a fixed order (no convolutions without a CNN).
 pub fn param_shapes(cfg: &GuidanceNetConfig) -> Vec<(String, Vec<usize>)> {
     let k = cfg.kernel;
     let h = cfg.lstm_hidden;
-    let mut v = vec![
-        ("conv1.weight".to_string(), vec![cfg.conv1_filters, 1, k, k]),
-        ("conv1.bias".to_string(), vec![cfg.conv1_filters]),
-        ("conv2.weight".to_string(), vec![cfg.conv2_filters, cfg.conv1_filters, k, k]),
-        ("conv2.bias".to_string(), vec![cfg.conv2_filters]),
-    ];
+    let mut v = Vec::new();
+    if cfg.has_cnn() {
+        v.push(("conv1.weight".to_string(), vec![cfg.conv1_filters, 1, k, k]));
+        v.push(("conv1.bias".to_string(), vec![cfg.conv1_filters]));
+        v.push(("conv2.weight".to_string(), vec![cfg.conv2_filters, cfg.conv1_filters, k, k]));
+        v.push(("conv2.bias".to_string(), vec![cfg.conv2_filters]));
+    }
     for suffix in ["", "_reverse"] {
         v.push((format!("lstm.weight_ih_l0{suffix}"), vec![4 * h, cfg.lstm_input_len()]));
         v.push((format!("lstm.weight_hh_l0{suffix}"), vec![4 * h, h]));

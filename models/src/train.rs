@@ -6,7 +6,7 @@ use crate::batch::{Batch, EncodedItem, ImageRef};
 use crate::config::{ConfigError, ConventionsError, GuidanceNetConfig, InputConventions};
 use crate::dataset::{Sample, SampleError};
 use crate::features::{encode_angles, wrap_angle};
-use crate::infer::GuidanceModel;
+use crate::infer::{GuidanceModel, step_profiles};
 use crate::model_dir::{CARD_FORMAT, ModelCard, ModelError, NamedWeights, SaveError, save_model_dir};
 use crate::net::GuidanceNet;
 use crate::params::WeightList;
@@ -26,8 +26,11 @@ pub struct TrainConfig {
     pub net: GuidanceNetConfig,
     /// Input conventions (must match the dataset's).
     pub conventions: InputConventions,
-    /// Passes over the training set.
+    /// Passes over the training set (at most, with `patience`).
     pub epochs: usize,
+    /// Stop once this many epochs in a row did not improve the validation measure (the
+    /// best epoch's weights are kept either way); `None` runs every epoch.
+    pub patience: Option<usize>,
     /// Samples per batch (a batch never mixes path lengths, so the last one of each
     /// length may be smaller).
     pub batch_size: usize,
@@ -51,6 +54,7 @@ impl Default for TrainConfig {
             net: GuidanceNetConfig::default(),
             conventions: InputConventions::default(),
             epochs: 20,
+            patience: None,
             batch_size: 25,
             learning_rate: 1e-3,
             beta1: 0.9,
@@ -117,6 +121,16 @@ pub enum TrainError {
     /// No training samples.
     #[error("the training set is empty")]
     NoData,
+    /// The network reads step masks that a sample lacks.
+    #[error(
+        "{set} sample {index} has no step masks, which the `cspace` network reads: make the dataset with a `tandem dataset` that writes them"
+    )]
+    NoStepMasks {
+        /// "train" or "validation".
+        set: &'static str,
+        /// Index in that set.
+        index: usize,
+    },
     /// A sample is invalid.
     #[error("{set} sample {index}: {source}")]
     Sample {
@@ -159,8 +173,9 @@ impl TrainedModel {
     }
 }
 
-/// Encodes a sample into network units under `conv`.
-pub fn encode_sample<'a>(s: &'a Sample, conv: &InputConventions) -> EncodedItem<'a> {
+/// Encodes a sample into network units under `conv`, with the orientation profile `net`
+/// reads (from the sample's step masks; none for the paper's network).
+pub fn encode_sample<'a>(s: &'a Sample, conv: &InputConventions, net: &GuidanceNetConfig) -> EncodedItem<'a> {
     let scale = (1.0 / conv.position_scale_m) as f32;
     let theta0 = f64::from(s.theta0);
     let labels: Vec<f64> = s.labels.iter().map(|&l| f64::from(l)).collect();
@@ -169,6 +184,7 @@ pub fn encode_sample<'a>(s: &'a Sample, conv: &InputConventions) -> EncodedItem<
         theta0,
         positions: s.path.iter().map(|p| [p[0] * scale, p[1] * scale]).collect(),
         targets: encode_angles(&labels, theta0),
+        profile: if net.profile_len() == 0 { Vec::new() } else { step_profiles(&s.step_masks, theta0, net) },
     }
 }
 
@@ -199,7 +215,7 @@ fn make_batches(samples: &[Sample], size: usize, rng: Option<&mut ChaCha8Rng>) -
 
 fn build_batch(samples: &[Sample], idx: &[usize], cfg: &TrainConfig, dev: &Device) -> candle_core::Result<Batch> {
     let items: Vec<EncodedItem<'_>> =
-        idx.iter().filter_map(|&i| samples.get(i)).map(|s| encode_sample(s, &cfg.conventions)).collect();
+        idx.iter().filter_map(|&i| samples.get(i)).map(|s| encode_sample(s, &cfg.conventions, &cfg.net)).collect();
     Batch::new(&items, &cfg.net, &cfg.conventions, dev)
 }
 
@@ -268,6 +284,9 @@ pub fn train(
                 index,
                 source,
             })?;
+            if config.net.profile_len() > 0 && s.step_masks.is_empty() {
+                return Err(TrainError::NoStepMasks { set, index });
+            }
         }
     }
     let dev = Device::Cpu;
@@ -319,6 +338,11 @@ pub fn train(
         tracing::debug!(epoch, train_loss, ?report.val_error_deg, "epoch done");
         progress(TrainProgress::Epoch(&report));
         history.push(report);
+        let since_best = best.as_ref().map_or(0, |b| epoch - b.epoch);
+        if config.patience.is_some_and(|p| since_best >= p.max(1)) {
+            tracing::info!(epoch, since_best, "validation stopped improving: training ends");
+            break;
+        }
     }
     let (best_epoch, val_stats, weights) = match best {
         Some(b) => (Some(b.epoch), b.val, b.weights),
@@ -339,7 +363,7 @@ pub fn train(
 
 /// The loss of one batch on fresh weights — a helper for benchmarks and gradient checks.
 pub fn batch_loss(net: &GuidanceNet, samples: &[Sample], conv: &InputConventions) -> candle_core::Result<Tensor> {
-    let items: Vec<EncodedItem<'_>> = samples.iter().map(|s| encode_sample(s, conv)).collect();
+    let items: Vec<EncodedItem<'_>> = samples.iter().map(|s| encode_sample(s, conv, net.config())).collect();
     let batch = Batch::new(&items, net.config(), conv, &Device::Cpu)?;
     net.loss(&batch)
 }

@@ -38,6 +38,33 @@ fn write_read_round_trip_over_several_shards() {
 }
 
 #[test]
+fn step_masks_round_trip_and_all_or_none_per_shard() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut samples = common::synthetic_mask_samples(13, 14, &[1, 3, 7], 5);
+    samples[4].step_masks[0][7] = 0x0123_4567_89ab_cdef; // every word's bytes matter
+    let mut w = ShardWriter::create(dir.path(), info(14), 5).unwrap();
+    for s in &samples {
+        w.push(s.clone()).unwrap();
+    }
+    w.finish().unwrap();
+    let (_, back) = read_dataset(dir.path()).unwrap();
+    assert_eq!(back, samples);
+    // One mask per vertex, or none.
+    let mut short = samples.iter().find(|s| s.path.len() > 1).unwrap().clone();
+    short.step_masks.pop();
+    let dir2 = tempfile::tempdir().unwrap();
+    let mut w = ShardWriter::create(dir2.path(), info(14), 5).unwrap();
+    let err = w.push(short).unwrap_err();
+    assert!(matches!(err, DatasetError::Sample { source: SampleError::MaskCount { .. }, .. }), "{err}");
+    // A shard mixing samples with and without masks is refused when written.
+    let bare = common::synthetic_samples(1, 14, &[3], 3).remove(0);
+    w.push(samples[0].clone()).unwrap();
+    w.push(bare).unwrap();
+    let err = w.finish().unwrap_err();
+    assert!(matches!(err, DatasetError::Tensor { name: "step_masks", .. }), "{err}");
+}
+
+#[test]
 fn invalid_sample_is_refused_on_write() {
     let dir = tempfile::tempdir().unwrap();
     let mut w = ShardWriter::create(dir.path(), info(14), 10).unwrap();

@@ -7,7 +7,7 @@ use std::path::Path;
 use tandem_models::config::GuidanceNetConfig;
 use tandem_models::model_dir::{CARD_FILE, WEIGHTS_FILE};
 use tandem_models::params::init_params;
-use tandem_models::{GuidanceModel, InputError, ModelError, TrainedModel};
+use tandem_models::{GuidanceModel, InputError, MapInput, ModelError, StepMasks, TrainedModel};
 
 fn saved(dir: &Path, cfg: &GuidanceNetConfig) {
     TrainedModel { card: common::card_for(cfg), weights: init_params(cfg, 1), history: vec![] }.save(dir).unwrap();
@@ -80,16 +80,29 @@ fn bad_inputs() {
         Err(ModelError::BadInput(e)) => e,
         other => panic!("expected BadInput, got {other:?}"),
     };
-    assert_eq!(bad(model.predict(&img, 0.0, &[])), InputError::EmptyPath);
-    assert_eq!(bad(model.predict(&img, f64::NAN, &path)), InputError::NotFinite("theta0"));
-    assert_eq!(bad(model.predict(&img, 0.0, &[[0.0, f64::INFINITY]])), InputError::NotFinite("a path coordinate"));
+    assert_eq!(bad(model.predict(MapInput::Image(&img), 0.0, &[])), InputError::EmptyPath);
+    assert_eq!(bad(model.predict(MapInput::Image(&img), f64::NAN, &path)), InputError::NotFinite("theta0"));
+    assert_eq!(
+        bad(model.predict(MapInput::Image(&img), 0.0, &[[0.0, f64::INFINITY]])),
+        InputError::NotFinite("a path coordinate")
+    );
     let long: Vec<[f64; 2]> = (0..65).map(|i| [i as f64, 0.0]).collect();
-    assert_eq!(bad(model.predict(&img, 0.0, &long)), InputError::TooManySteps { len: 65, max: 64 });
-    assert!(matches!(bad(model.predict(&img[1..], 0.0, &path)), InputError::ImageSize { .. }));
+    assert_eq!(bad(model.predict(MapInput::Image(&img), 0.0, &long)), InputError::TooManySteps { len: 65, max: 64 });
+    assert!(matches!(bad(model.predict(MapInput::Image(&img[1..]), 0.0, &path)), InputError::ImageSize { .. }));
     let mut nan_img = img.clone();
     nan_img[3] = f32::NAN;
-    assert_eq!(bad(model.predict(&nan_img, 0.0, &path)), InputError::NotFinite("an image pixel"));
-    let ok = model.predict(&img, 0.5, &path).unwrap();
+    assert_eq!(bad(model.predict(MapInput::Image(&nan_img), 0.0, &path)), InputError::NotFinite("an image pixel"));
+    let ok = model.predict(MapInput::Image(&img), 0.5, &path).unwrap();
     assert_eq!(ok.len(), 2);
     assert_eq!(ok[0], 0.5, "a prediction starts at θ0 exactly");
+    // The paper's network reads an image, the map-prepared one masks: each refuses the other.
+    let masks: Vec<StepMasks> = vec![Default::default(); 2];
+    assert!(matches!(bad(model.predict(MapInput::Masks(&masks), 0.0, &path)), InputError::WrongInput { .. }));
+    let cspace = common::random_model(&common::small_cspace_config(), 2);
+    assert!(matches!(bad(cspace.predict(MapInput::Image(&img), 0.0, &path)), InputError::WrongInput { .. }));
+    assert_eq!(
+        bad(cspace.predict(MapInput::Masks(&masks[..1]), 0.0, &path)),
+        InputError::MaskCount { found: 1, vertices: 2 }
+    );
+    assert_eq!(cspace.predict(MapInput::Masks(&masks), 0.5, &path).unwrap()[0], 0.5);
 }

@@ -29,6 +29,7 @@ fn fused_lstm_equals_candle_nn_lstm() {
                 theta0: f64::from(s.theta0),
                 positions: encode_path(&world, 0.2, &conv),
                 targets: vec![],
+                profile: vec![],
             }
         })
         .collect();

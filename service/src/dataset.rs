@@ -7,7 +7,7 @@
 //! the blocks `k ≡ i (mod n)` with the same contents and file names as the full run, so
 //! the shard directories together are the full dataset.
 
-use crate::guidance::local_image;
+use crate::guidance::{local_image, step_masks};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -93,13 +93,14 @@ pub struct WindowSamples {
     pub unlabelled: usize,
 }
 
-/// Draws and labels the deviations of one window.
-/// `prepared` is the checker's prepared map, which sweep labels need (`None` otherwise).
+/// Draws and labels the deviations of one window; each sample carries both inputs, the
+/// image the paper's network reads and the masks of `prepared` (the checker's prepared map)
+/// that the map-prepared one reads.
 pub fn window_samples(
     map: &Map,
     free: &[(i64, i64)],
     checker: &CollisionChecker,
-    prepared: Option<&PreparedMap>,
+    prepared: &PreparedMap,
     task: WindowTask,
     options: &DatasetOptions,
     conventions: &InputConventions,
@@ -117,11 +118,12 @@ pub fn window_samples(
     for (k, case) in cases.iter().enumerate() {
         let Some(deviation) = case.deviation() else { continue };
         let label_seed = options.seed ^ (((task.map as u64) << 40) | ((task.window as u64) << 16) | k as u64);
-        match label(checker, prepared, &deviation, options.labels, label_seed) {
+        match label(checker, Some(prepared), &deviation, options.labels, label_seed) {
             Some(theta) => {
                 let image = image_to_u8(&local_image(map, &deviation, conventions));
                 let sample = Sample::from_world(image, deviation.theta0(), &case.human_path, &theta)
-                    .with_map_index(task.map as u32);
+                    .with_map_index(task.map as u32)
+                    .with_step_masks(step_masks(prepared, deviation.path().points()));
                 out.samples.push(sample);
             }
             None => out.unlabelled += 1,

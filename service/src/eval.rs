@@ -22,6 +22,8 @@ pub struct Run {
     pub seed: u64,
     /// Which planner ran.
     pub planner: Planner,
+    /// A guided run with the paper's network beside the evaluated model (`--paper-model`).
+    pub paper_network: bool,
     /// Whether it found a plan itself (a fallback's plan does not count).
     pub success: bool,
     /// Time to the plan (or to giving up), inference included.
@@ -99,6 +101,10 @@ pub struct Comparison {
     pub rrt: PlannerStats,
     /// Guided RRT, inference included.
     pub guided: PlannerStats,
+    /// Guided RRT with the paper's network beside it (no runs when it was not evaluated).
+    pub guided_paper: PlannerStats,
+    /// Median plain-RRT time over that run's median time.
+    pub paper_speedup: Option<f64>,
     /// The sweep planner (no runs when it was not evaluated).
     pub sweep: PlannerStats,
     /// Median plain-RRT time over the sweep's median time.
@@ -152,8 +158,11 @@ pub fn compare(runs: &[Run], budget_ms: f64) -> Vec<Comparison> {
 }
 
 fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison {
-    let by = |planner: Planner| -> Vec<&Run> { runs.iter().copied().filter(|r| r.planner == planner).collect() };
-    let (rrt, guided, sweep) = (by(Planner::Rrt), by(Planner::Guided), by(Planner::Sweep));
+    let by = |planner: Planner, paper: bool| -> Vec<&Run> {
+        runs.iter().copied().filter(|r| r.planner == planner && r.paper_network == paper).collect()
+    };
+    let (rrt, guided, sweep) = (by(Planner::Rrt, false), by(Planner::Guided, false), by(Planner::Sweep, false));
+    let paper_stats = PlannerStats::of(&by(Planner::Guided, true), budget_ms);
     let cases: std::collections::BTreeSet<usize> = runs.iter().map(|r| r.case).collect();
     let rrt_stats = PlannerStats::of(&rrt, budget_ms);
     let guided_stats = PlannerStats::of(&guided, budget_ms);
@@ -166,8 +175,10 @@ fn comparison(length: Option<u32>, runs: &[&Run], budget_ms: f64) -> Comparison 
         slowest_half: slowest(&rrt, &guided, budget_ms, 0.5),
         slowest_tenth: slowest(&rrt, &guided, budget_ms, 0.9),
         sweep_speedup: ratio(rrt_stats.time_ms, sweep_stats.time_ms),
+        paper_speedup: ratio(rrt_stats.time_ms, paper_stats.time_ms),
         rrt: rrt_stats,
         guided: guided_stats,
+        guided_paper: paper_stats,
         sweep: sweep_stats,
     }
 }
@@ -238,6 +249,7 @@ mod tests {
             length: 2,
             seed: 0,
             planner,
+            paper_network: false,
             success,
             time_ms,
             inference_ms: None,

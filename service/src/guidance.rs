@@ -7,7 +7,13 @@ use std::path::Path;
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
 use tandem_core::planner::Predictor;
-use tandem_models::{GuidanceModel, InputConventions, ModelError, egocentric_image};
+use tandem_core::prepared::{BINS, CellMasks, PreparedMap};
+use tandem_models::config::{MASK_BINS, MASK_PLANES};
+use tandem_models::features::MASK_WORDS;
+use tandem_models::{GuidanceModel, InputConventions, MapInput, ModelError, StepMasks, egocentric_image};
+
+// The network's masks are the prepared map's, bit for bit.
+const _: () = assert!(BINS == MASK_BINS && MASK_PLANES == 3);
 
 /// Where the shipped model lives in the source tree (and how errors and plans name it).
 pub const DEFAULT_MODEL_DIR: &str = "models/default";
@@ -42,6 +48,44 @@ pub fn local_image(map: &Map, deviation: &Deviation, conventions: &InputConventi
     egocentric_image(&occupancy, [start.x, start.y], deviation.theta0(), conventions)
 }
 
+/// What the map-prepared network reads at each vertex of `path` (see [`StepMasks`]): the
+/// prepared cell's wide-clear and maybe-free masks at the vertex, and the maybe-free masks
+/// intersected over the cells the path crosses from the previous vertex (sampled every
+/// cell). Reads only: about 20 cell lookups per metre of path.
+pub fn step_masks(prepared: &PreparedMap, path: &[Point2<f64>]) -> Vec<StepMasks> {
+    let cell = |p: Point2<f64>| -> &CellMasks {
+        let (ix, iy) = prepared.cell_of(p);
+        prepared.masks(ix, iy).0
+    };
+    let cell_size = prepared.resolution();
+    let mut out = Vec::with_capacity(path.len());
+    for (k, &p) in path.iter().enumerate() {
+        let here = cell(p);
+        let mut along = here.maybe_free;
+        if let Some(&prev) = k.checked_sub(1).and_then(|j| path.get(j)) {
+            let samples = ((p - prev).norm() / cell_size).ceil().clamp(1.0, 1e4) as usize;
+            let mut last = prepared.cell_of(prev);
+            for i in 0..samples {
+                let q = prev + (p - prev) * (i as f64 / samples as f64);
+                let c = prepared.cell_of(q);
+                if i == 0 || c != last {
+                    let m = &prepared.masks(c.0, c.1).0.maybe_free;
+                    for (a, b) in along.iter_mut().zip(m) {
+                        *a &= b;
+                    }
+                    last = c;
+                }
+            }
+        }
+        let mut masks: StepMasks = [0; MASK_PLANES * MASK_WORDS];
+        for (plane, words) in [here.free_wide, here.maybe_free, along].iter().enumerate() {
+            masks[plane * MASK_WORDS..(plane + 1) * MASK_WORDS].copy_from_slice(words);
+        }
+        out.push(masks);
+    }
+    out
+}
+
 /// The human path as the model takes it: world-frame pairs.
 fn path_pairs(deviation: &Deviation) -> Vec<[f64; 2]> {
     deviation.path().points().iter().map(|p| [p.x, p.y]).collect()
@@ -52,15 +96,36 @@ fn path_pairs(deviation: &Deviation) -> Vec<[f64; 2]> {
 pub struct NetPredictor<'a> {
     /// The trained network.
     pub model: &'a GuidanceModel,
-    /// The map its input images are cropped from.
+    /// The map the paper's network's images are cropped from.
     pub map: &'a Map,
+    /// The map prepared at load, which the map-prepared network reads (the paper's does not).
+    pub prepared: Option<&'a PreparedMap>,
+}
+
+/// Why a [`NetPredictor`] cannot predict.
+#[derive(Debug, thiserror::Error)]
+pub enum PredictError {
+    /// The network refused its input.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A map-prepared network without a prepared map.
+    #[error("the `cspace` model reads the prepared map, and none was given")]
+    NotPrepared,
 }
 
 impl NetPredictor<'_> {
     /// θ̂ at each path vertex (world frame, unwrapped, θ̂(0) = θ0).
-    pub fn predict_thetas(&self, deviation: &Deviation) -> Result<Vec<f64>, ModelError> {
-        let image = local_image(self.map, deviation, self.model.conventions());
-        self.model.predict(&image, deviation.theta0(), &path_pairs(deviation))
+    pub fn predict_thetas(&self, deviation: &Deviation) -> Result<Vec<f64>, PredictError> {
+        let path = path_pairs(deviation);
+        let theta0 = deviation.theta0();
+        if self.model.config().has_cnn() {
+            let image = local_image(self.map, deviation, self.model.conventions());
+            Ok(self.model.predict(MapInput::Image(&image), theta0, &path)?)
+        } else {
+            let prepared = self.prepared.ok_or(PredictError::NotPrepared)?;
+            let masks = step_masks(prepared, deviation.path().points());
+            Ok(self.model.predict(MapInput::Masks(&masks), theta0, &path)?)
+        }
     }
 }
 

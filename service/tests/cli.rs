@@ -120,7 +120,7 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert_eq!(full, parts, "the shards together are the full run");
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("full/manifest.json")).unwrap()).unwrap();
-    assert_eq!(manifest["label_planner"], "lattice");
+    assert_eq!(manifest["label_planner"], "rrt-shortcut");
     assert_eq!(manifest["maps"].as_array().unwrap().len(), 3);
     // Labels from the sweep's safest plans: deterministic as well.
     dataset(&p("sweep"), &["--labels", "sweep"]);
@@ -142,6 +142,28 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert!(card["val_error_deg"].as_f64().unwrap().is_finite());
     let csv = std::fs::read_to_string(dir.path().join("model/metrics.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "a header and one line per epoch");
+    assert_eq!(card["architecture"]["arch"], "cspace", "the map-prepared network by default");
+    let curves = std::fs::read(dir.path().join("model/learning_curves.png")).unwrap();
+    assert!(curves.starts_with(b"\x89PNG"), "learning curves drawn");
+    // The paper's network trains from the same data (its images); a building can be left out.
+    run_ok(&[
+        "train",
+        "--data",
+        &p("full"),
+        "--out",
+        &p("paper"),
+        "--arch",
+        "paper",
+        "--epochs",
+        "1",
+        "--exclude-maps",
+        "generated:seed=101",
+    ]);
+    let paper: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("paper/model.json")).unwrap()).unwrap();
+    assert_eq!(paper["architecture"]["arch"], "paper");
+    assert_eq!(paper["training"]["excluded_maps"][0], "generated:seed=101");
+    assert!(paper["training"]["train_maps"].as_array().unwrap().iter().all(|m| m != "generated:seed=101"));
 
     // The trained model guides the planner; the plan carries its inference time.
     let plan = json(&tandem(&["plan", "--planner", "guided", "--model", &p("model"), "--seed", "4"]));
@@ -175,6 +197,8 @@ fn dataset_train_plan_and_eval_end_to_end() {
         &p("results.json"),
         "--plot",
         &p("fig2.svg"),
+        "--paper-model",
+        &p("paper"),
     ]);
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
@@ -190,6 +214,8 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert!(plans.iter().any(|p| p["planner"] == "sweep"));
     let fig = std::fs::read_to_string(dir.path().join("fig2.svg")).unwrap();
     assert!(fig.starts_with("<svg") && fig.contains("sweep"));
+    assert!(fig.contains("the paper&#39;s network") || fig.contains("the paper's network"), "both networks drawn");
+    assert!(comparisons.iter().all(|c| c["guided_paper"]["runs"].as_u64().unwrap() > 0));
     // Testing on a training building is refused.
     let out = tandem(&[
         "eval",

@@ -223,7 +223,8 @@ fn guided_plans_with_the_shipped_guidancenet_are_valid() {
     }
     for (name, map) in &maps {
         let checker = CollisionChecker::new(map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
-        let predictor = NetPredictor { model: &model, map };
+        let prepared = tandem_core::prepared::PreparedMap::new(&checker, Default::default());
+        let predictor = NetPredictor { model: &model, map, prepared: Some(&prepared) };
         let cases = sample_cases(map, &checker, 12, 5, &SamplingOptions::default()).unwrap();
         let (mut feasible, mut solved) = (0, 0);
         for (i, case) in cases.iter().enumerate() {

@@ -5,6 +5,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_models::config::GuidanceNetConfig;
+use tandem_models::features::{MASK_WORDS, StepMasks};
 use tandem_models::model_dir::{CARD_FORMAT, ModelCard, NamedWeights};
 use tandem_models::params::init_params;
 use tandem_models::{GuidanceModel, InputConventions, Sample};
@@ -19,7 +20,13 @@ pub fn small_config() -> GuidanceNetConfig {
         pool: 4,
         lstm_hidden: 8,
         max_steps: 64,
+        ..GuidanceNetConfig::default()
     }
+}
+
+/// A small map-prepared network: 8 orientation bins per plane.
+pub fn small_cspace_config() -> GuidanceNetConfig {
+    GuidanceNetConfig { lstm_hidden: 8, orientation_bins: 8, ..GuidanceNetConfig::cspace() }
 }
 
 pub fn conventions_for(cfg: &GuidanceNetConfig) -> InputConventions {
@@ -64,6 +71,31 @@ pub fn synthetic_samples(n: usize, side: usize, t_choices: &[usize], seed: u64) 
             let world: Vec<[f64; 2]> = (0..t).map(|i| [i as f64 * theta0.cos(), i as f64 * theta0.sin()]).collect();
             let labels: Vec<f64> = (0..t).map(|i| theta0 + sign * 0.3 * i as f64).collect();
             Sample::from_world(image, theta0, &world, &labels)
+        })
+        .collect()
+}
+
+/// The synthetic task's samples with step masks that tell the side of the blob instead of
+/// the image: every plane blocks the quarter turn centred on the blob's side (θ0 ± π/2).
+pub fn synthetic_mask_samples(n: usize, side: usize, t_choices: &[usize], seed: u64) -> Vec<Sample> {
+    synthetic_samples(n, side, t_choices, seed)
+        .into_iter()
+        .map(|s| {
+            let left = s.image[side / 2] == 255; // row 0, mid column: inside the blob when it is left
+            let blob =
+                f64::from(s.theta0) + if left { std::f64::consts::FRAC_PI_2 } else { -std::f64::consts::FRAC_PI_2 };
+            let width = std::f64::consts::TAU / 256.0;
+            let mut plane = [u64::MAX; MASK_WORDS];
+            for k in -32i64..32 {
+                let b = (((blob + std::f64::consts::PI) / width).floor() as i64 + k).rem_euclid(256) as usize;
+                plane[b / 64] &= !(1 << (b % 64));
+            }
+            let mut masks: StepMasks = Default::default();
+            for p in 0..3 {
+                masks[p * MASK_WORDS..(p + 1) * MASK_WORDS].copy_from_slice(&plane);
+            }
+            let n = s.path.len();
+            s.with_step_masks(vec![masks; n])
         })
         .collect()
 }

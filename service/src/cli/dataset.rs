@@ -39,8 +39,9 @@ pub struct DatasetArgs {
     paths: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Planner whose smooth valid plans give the labels.
-    #[arg(long, value_enum, default_value_t = LabelPlanner::Lattice)]
+    /// Planner whose smooth valid plans give the labels (shortcut-RRT plans guided best in
+    /// the README's comparison; the shipped model's data uses `sweep`).
+    #[arg(long, value_enum, default_value_t = LabelPlanner::Rrt)]
     labels: LabelPlanner,
     /// Make only part i of n (0-based), e.g. `--shard 0/4`; the parts' directories read
     /// together (`tandem train --data D0 D1 ...`) are the full dataset.
@@ -110,8 +111,9 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
             let map = load_map(r)?;
             let checker = build_checker(&map, &system, args.footprint.margin)?;
             let free = free_cells(&map);
-            // Sweep labels read the map prepared once (tiles built as windows need them).
-            let prepared = (args.labels == LabelPlanner::Sweep).then(|| PreparedMap::new(&checker, Default::default()));
+            // The map prepared once (tiles built as windows need them): sweep labels and the
+            // step masks read it.
+            let prepared = PreparedMap::new(&checker, Default::default());
             Ok((map, checker, free, prepared))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -130,7 +132,7 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
                     .par_iter()
                     .map(|&task| {
                         let (map, checker, free, prepared) = &maps[task.map];
-                        let w = window_samples(map, free, checker, prepared.as_ref(), task, &options, &conventions);
+                        let w = window_samples(map, free, checker, prepared, task, &options, &conventions);
                         bar.inc(1);
                         w
                     })

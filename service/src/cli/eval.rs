@@ -35,6 +35,10 @@ pub struct EvalArgs {
     /// GuidanceNet model directory (default: the shipped model).
     #[arg(long)]
     model: Option<PathBuf>,
+    /// A second model whose guided RRT runs beside the first, drawn as "the paper's
+    /// network" in Fig. 2 (e.g. one trained with `tandem train --arch paper`).
+    #[arg(long)]
+    paper_model: Option<PathBuf>,
     /// Deviations to use (the format of `tandem plan --cases`; one test map only) instead
     /// of sampled ones.
     #[arg(long)]
@@ -80,6 +84,10 @@ struct MapOutcome {
 
 pub fn run(args: EvalArgs) -> Result<ExitCode> {
     let model = super::plan::guidance_model(Planner::Guided, args.model.as_deref())?.context("no model")?;
+    let paper_model = match &args.paper_model {
+        Some(dir) => Some(super::plan::guidance_model(Planner::Guided, Some(dir))?.context("no model")?),
+        None => None,
+    };
     let train_maps = if args.train_maps.is_empty() { card_train_maps(&model) } else { args.train_maps.clone() };
     let test_maps: Vec<MapRef> = if args.test_maps.is_empty() {
         vec![MapRef::default_generated()]
@@ -114,17 +122,25 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 .map(|c| CaseSpec { theta0: c.theta0, human_path: c.human_path })
                 .collect(),
         };
-        let predictor = NetPredictor { model: &model, map: &map };
         let prepare_started = std::time::Instant::now();
         let prepared = PreparedMap::new(&checker, PrepareOptions::default());
         prepared.prepare_all();
+        let predictor = NetPredictor { model: &model, map: &map, prepared: Some(&prepared) };
+        let paper = paper_model.as_ref().map(|model| NetPredictor { model, map: &map, prepared: Some(&prepared) });
         eprintln!(
-            "{}: map prepared for the sweep in {:.0} ms, {:.1} MB",
+            "{}: map prepared (sweep, GuidanceNet) in {:.0} ms, {:.1} MB",
             map_ref.label(),
             prepare_started.elapsed().as_secs_f64() * 1e3,
             prepared.stats().bytes as f64 / 1e6
         );
-        let contenders = Contenders { checker: &checker, prepared: &prepared, predictor: &predictor, guided, budget };
+        let contenders = Contenders {
+            checker: &checker,
+            prepared: &prepared,
+            predictor: &predictor,
+            paper: paper.as_ref(),
+            guided,
+            budget,
+        };
         let bar = progress_bar(cases.len() as u64, &format!("eval {}", map_ref.label()));
         let per_case: Vec<CaseOutcome> = pool.install(|| {
             cases
@@ -182,7 +198,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         budget_ms: args.budget_ms,
         guided_options: guided,
         seeds: args.seeds,
-        protocol: "per deviation: the sweep's proof marks infeasible (skipped); then for each seed plain RRT, guided RRT and the sweep, order alternating; time includes inference; a failure counts as the budget; angular error against the lattice's least-rotation plans",
+        protocol: "per deviation: the sweep's proof marks infeasible (skipped); then for each seed plain RRT, guided RRT (and with --paper-model the paper's network's) and the sweep, order alternating; time includes inference; a failure counts as the budget; angular error against the lattice's least-rotation plans",
         machine: Machine { cpus: std::thread::available_parallelism().map_or(1, |n| n.get()), jobs: args.jobs },
         angular_error: AngularError::of(&all_predictions),
         angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&all_predictions)),
@@ -269,6 +285,8 @@ struct Contenders<'a> {
     checker: &'a CollisionChecker,
     prepared: &'a PreparedMap,
     predictor: &'a NetPredictor<'a>,
+    /// The paper's network beside it, when evaluated.
+    paper: Option<&'a NetPredictor<'a>>,
     guided: GuidedOptions,
     budget: Duration,
 }
@@ -291,17 +309,23 @@ impl Contenders<'_> {
         let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
         let mut rrt = Rrt::new(self.checker, self.guided.rrt);
         let mut guided = Guided::new(self.checker, Some(self.predictor), self.guided);
+        let mut paper = self.paper.map(|p| Guided::new(self.checker, Some(p), self.guided));
+        // (planner, with the paper's network)
+        let mut order = vec![(Planner::Rrt, false), (Planner::Guided, false), (Planner::Sweep, false)];
+        if paper.is_some() {
+            order.insert(2, (Planner::Guided, true));
+        }
         for seed in 0..seeds {
-            let order = if (case as u64 + seed).is_multiple_of(2) {
-                [Planner::Rrt, Planner::Guided, Planner::Sweep]
-            } else {
-                [Planner::Sweep, Planner::Guided, Planner::Rrt]
-            };
-            for planner in order {
+            // The order alternates from seed to seed and case to case.
+            let forward = (case as u64 + seed).is_multiple_of(2);
+            let runs: Vec<(Planner, bool)> =
+                if forward { order.clone() } else { order.iter().rev().copied().collect() };
+            for (planner, with_paper) in runs {
                 let search = search().with_seed(seed);
-                let result = match planner {
-                    Planner::Guided => guided.solve(&deviation, &search),
-                    Planner::Sweep => sweep.solve(&deviation, &search),
+                let result = match (planner, paper.as_mut()) {
+                    (Planner::Guided, Some(p)) if with_paper => p.solve(&deviation, &search),
+                    (Planner::Guided, _) => guided.solve(&deviation, &search),
+                    (Planner::Sweep, _) => sweep.solve(&deviation, &search),
                     _ => rrt.solve(&deviation, &search),
                 };
                 out.runs.push(Run {
@@ -309,12 +333,16 @@ impl Contenders<'_> {
                     length,
                     seed,
                     planner,
+                    paper_network: with_paper,
                     success: result.plan().is_some() && result.fallback.is_none(),
                     time_ms: result.stats.time_ms,
                     inference_ms: result.stats.inference_ms,
                     iterations: result.stats.iterations,
                     collision_checks: result.stats.collision_checks,
                 });
+                if with_paper {
+                    continue; // its plans are the same planner's; the file keeps the evaluated model's
+                }
                 let mut record = PlanRecord::from_result(map_ref, self.checker.system(), &deviation, &result);
                 record.case = Some(case);
                 record.seed = Some(seed);
@@ -408,4 +436,13 @@ fn print_comparison(c: &Comparison) {
         c.search_speedup.map_or("-".into(), |s| format!("{s:.2}×")),
         slow
     );
+    if c.guided_paper.runs > 0 {
+        eprintln!(
+            "        paper's network: guided {} ms ({:.0} %, inference {} ms), speedup {}",
+            med(&c.guided_paper),
+            c.guided_paper.success_rate * 100.0,
+            c.guided_paper.inference_ms.map_or("-".into(), |q| format!("{:.2}", q.median)),
+            c.paper_speedup.map_or("-".into(), |s| format!("{s:.2}×")),
+        );
+    }
 }

@@ -131,8 +131,12 @@ pub(super) fn guidance_model(planner: Planner, dir: Option<&std::path::Path>) ->
     load_model(dir).map(Some).with_context(|| format!("cannot load GuidanceNet from {label}"))
 }
 
-fn predictor<'a>(model: Option<&'a GuidanceModel>, map: &'a Map) -> Option<NetPredictor<'a>> {
-    model.map(|model| NetPredictor { model, map })
+fn predictor<'a>(
+    model: Option<&'a GuidanceModel>,
+    map: &'a Map,
+    prepared: Option<&'a PreparedMap>,
+) -> Option<NetPredictor<'a>> {
+    model.map(|model| NetPredictor { model, map, prepared })
 }
 
 fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<ExitCode> {
@@ -158,8 +162,8 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
         }
         _ => bail!("give both --start X,Y,THETA and --path X,Y ..., or neither"),
     };
-    let predictor = predictor(model, &map);
-    let prepared = prepare(&checker, &job, false);
+    let prepared = prepare(&checker, &job, model, false);
+    let predictor = predictor(model, &map, prepared.as_ref());
     let mut planner = AnyPlanner::with_prepared(
         &checker,
         &job.config,
@@ -171,11 +175,18 @@ fn plan_one(args: &PlanArgs, job: Job, model: Option<&GuidanceModel>) -> Result<
     Ok(ExitCode::SUCCESS)
 }
 
-/// The sweep planner's prepared map, `None` for the other planners. For a cases file it is
-/// prepared whole before the first case, so that no plan's time holds the preparation; a
-/// single plan prepares only the tiles it touches.
-fn prepare(checker: &tandem_core::collision::CollisionChecker, job: &Job, whole: bool) -> Option<PreparedMap> {
-    if !matches!(job.config, PlannerConfig::Sweep(_)) {
+/// The prepared map that the sweep and the map-prepared GuidanceNet read, `None` for the
+/// other planners and models. For a cases file it is prepared whole before the first case,
+/// so that no plan's time holds the preparation; a single plan prepares only the tiles it
+/// touches.
+fn prepare(
+    checker: &tandem_core::collision::CollisionChecker,
+    job: &Job,
+    model: Option<&GuidanceModel>,
+    whole: bool,
+) -> Option<PreparedMap> {
+    let net_reads_it = model.is_some_and(|m| !m.config().has_cnn());
+    if !matches!(job.config, PlannerConfig::Sweep(_)) && !net_reads_it {
         return None;
     }
     let started = std::time::Instant::now();
@@ -184,7 +195,7 @@ fn prepare(checker: &tandem_core::collision::CollisionChecker, job: &Job, whole:
         prepared.prepare_all();
         let stats = prepared.stats();
         eprintln!(
-            "map prepared for the sweep in {:.0} ms: {} tiles, {:.1} MB",
+            "map prepared in {:.0} ms: {} tiles, {:.1} MB",
             started.elapsed().as_secs_f64() * 1e3,
             stats.tiles_built,
             stats.bytes as f64 / 1e6
@@ -218,10 +229,10 @@ fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceM
         None => file.system.unwrap_or_default(),
     };
     let checker = build_checker(&map, &system, args.footprint.margin)?;
-    let predictor = predictor(model, &map);
+    // One preparation for every worker, built whole before the first case.
+    let prepared = prepare(&checker, &job, model, true);
+    let predictor = predictor(model, &map, prepared.as_ref());
     let predictor = predictor.as_ref().map(|p| p as &dyn Predictor);
-    // One preparation for every worker; built per tile as the cases reach it.
-    let prepared = prepare(&checker, &job, true);
     AnyPlanner::with_prepared(&checker, &job.config, predictor, prepared.as_ref())?;
     let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.max(1)).build()?;

@@ -77,14 +77,14 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
     prepared.prepare_all();
     let stats = prepared.stats();
     eprintln!(
-        "tandem serve: map prepared for the sweep in {:.0} ms ({} of {} tiles, {:.1} MB)",
+        "tandem serve: map prepared (sweep, GuidanceNet) in {:.0} ms ({} of {} tiles, {:.1} MB)",
         started.elapsed().as_secs_f64() * 1e3,
         stats.tiles_built,
         stats.tiles_total,
         stats.bytes as f64 / 1e6
     );
     let model = if args.no_model { None } else { super::plan::guidance_model(Planner::Guided, args.model.as_deref())? };
-    let predictor = model.as_ref().map(|model| NetPredictor { model, map: &map });
+    let predictor = model.as_ref().map(|model| NetPredictor { model, map: &map, prepared: Some(&prepared) });
     eprintln!(
         "tandem serve: map {}, service `{}`, guidance {} (Ctrl-C to stop)",
         map_ref.label(),

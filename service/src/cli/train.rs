@@ -5,7 +5,9 @@ use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tandem_models::{EpochReport, Manifest, Sample, TrainConfig, TrainProgress, read_datasets, train};
+use tandem_models::{
+    Arch, EpochReport, GuidanceNetConfig, Manifest, Sample, TrainConfig, TrainProgress, read_datasets, train,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -20,17 +22,35 @@ pub struct TrainArgs {
     /// fifth of its maps, at least one when it has two or more).
     #[arg(long, num_args = 1.., conflicts_with = "val_data")]
     val_maps: Vec<String>,
+    /// Buildings of --data to leave out entirely, neither trained nor validated on (e.g. the
+    /// test building of a leave-one-building-out fold), as the manifest names them.
+    #[arg(long, num_args = 1..)]
+    exclude_maps: Vec<String>,
     /// Model directory to write (model.safetensors, model.json, metrics.csv, metrics.json).
     #[arg(long)]
     out: PathBuf,
+    /// Epochs at most.
     #[arg(long, default_value_t = 10)]
     epochs: usize,
+    /// Stop after this many epochs without a better validation error (0: run every epoch).
+    #[arg(long, default_value_t = 0)]
+    patience: usize,
     #[arg(long, default_value_t = 25)]
     batch: usize,
     #[arg(long, default_value_t = 1e-3)]
     lr: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Network: `cspace` reads the map prepared at load (microseconds per query), `paper`
+    /// the paper's CNN over an egocentric image rendered per query.
+    #[arg(long, default_value = "cspace", value_parser = ["cspace", "paper"])]
+    arch: String,
+    /// Hidden size of each LSTM direction (default: the arch's, 16 for `cspace`, 64 for `paper`).
+    #[arg(long)]
+    hidden: Option<usize>,
+    /// `cspace`: orientation bins per mask plane (divides 256).
+    #[arg(long, default_value_t = GuidanceNetConfig::cspace().orientation_bins)]
+    bins: usize,
 }
 
 /// Splits samples by building: validation gets every sample of the `val` maps.
@@ -73,24 +93,28 @@ struct TrainingRecord<'a> {
     validation_data: &'a serde_json::Value,
     train_maps: Vec<&'a str>,
     validation_maps: Vec<&'a str>,
+    excluded_maps: &'a [String],
     train_samples: usize,
     validation_samples: usize,
 }
 
 pub fn run(args: TrainArgs) -> Result<ExitCode> {
-    let (manifests, samples) = read_datasets(&args.data).context("cannot read the training data")?;
+    let (manifests, mut samples) = read_datasets(&args.data).context("cannot read the training data")?;
     let Some(manifest) = manifests.first() else { bail!("no dataset given") };
+    for m in args.exclude_maps.iter().chain(&args.val_maps) {
+        if !manifest.maps.contains(m) {
+            bail!("{m}: not a map of the dataset (its maps: {})", manifest.maps.join(", "));
+        }
+    }
+    let excluded: BTreeSet<&String> = args.exclude_maps.iter().collect();
+    samples.retain(|s| manifest.maps.get(s.map_index as usize).is_none_or(|m| !excluded.contains(m)));
     let (train_set, val_set, val_maps, val_summary) = if args.val_data.is_empty() {
         let val: BTreeSet<String> = if args.val_maps.is_empty() {
-            let n = manifest.maps.len();
+            let kept: Vec<&String> = manifest.maps.iter().filter(|m| !excluded.contains(m)).collect();
+            let n = kept.len();
             let k = if n >= 2 { n.div_ceil(5) } else { 0 };
-            manifest.maps[n - k..].iter().cloned().collect()
+            kept[n - k..].iter().map(|m| (*m).clone()).collect()
         } else {
-            for m in &args.val_maps {
-                if !manifest.maps.contains(m) {
-                    bail!("--val-maps {m}: not a map of the dataset (its maps: {})", manifest.maps.join(", "));
-                }
-            }
             args.val_maps.iter().cloned().collect()
         };
         let (t, v) = split_by_building(samples, &manifest.maps, &val);
@@ -110,7 +134,8 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
     if val_set.is_empty() {
         eprintln!("warning: no validation buildings (one map only): the best epoch is chosen by training loss");
     }
-    let train_maps: Vec<&String> = manifest.maps.iter().filter(|m| !val_maps.contains(m)).collect();
+    let train_maps: Vec<&String> =
+        manifest.maps.iter().filter(|m| !val_maps.contains(m) && !excluded.contains(m)).collect();
     eprintln!(
         "training on {} samples from {} buildings, validating on {} samples from {:?}",
         train_set.len(),
@@ -118,9 +143,18 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
         val_set.len(),
         val_maps
     );
+    let arch = if args.arch == "paper" { Arch::Paper } else { Arch::Cspace };
+    let mut net = GuidanceNetConfig::for_arch(arch);
+    net.lstm_hidden = args.hidden.unwrap_or(net.lstm_hidden);
+    if arch == Arch::Cspace {
+        net.orientation_bins = args.bins;
+    }
+    net.validate().context("--arch/--hidden/--bins")?;
     let config = TrainConfig {
+        net,
         conventions: manifest.input_conventions.clone(),
         epochs: args.epochs,
+        patience: (args.patience > 0).then_some(args.patience),
         batch_size: args.batch,
         learning_rate: args.lr,
         seed: args.seed,
@@ -130,6 +164,7 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
             validation_data: &val_summary,
             train_maps: train_maps.iter().map(|m| m.as_str()).collect(),
             validation_maps: val_maps.iter().map(|m| m.as_str()).collect(),
+            excluded_maps: &args.exclude_maps,
             train_samples: train_set.len(),
             validation_samples: val_set.len(),
         })?,
@@ -184,6 +219,20 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
     }
     trained.save(&args.out).with_context(|| format!("{}: cannot save the model", args.out.display()))?;
     super::write_json(&history, Some(&args.out.join("metrics.json")))?;
+    let subtitle = format!(
+        "{} network, {} training samples from {} buildings, validation on {} samples of {}",
+        config.net.arch.name(),
+        train_set.len(),
+        train_maps.len(),
+        val_set.len(),
+        if val_maps.is_empty() { "none".to_string() } else { val_maps.join(", ") }
+    );
+    let svg = tandem::plot::learning_curves_svg(&history, "GuidanceNet learning curves", &subtitle);
+    let curves = args.out.join("learning_curves.svg");
+    std::fs::write(&curves, &svg).with_context(|| format!("{}: cannot write", curves.display()))?;
+    let png = tandem::render::rasterize(&svg).context("cannot draw the learning curves")?;
+    let curves = args.out.join("learning_curves.png");
+    std::fs::write(&curves, png).with_context(|| format!("{}: cannot write", curves.display()))?;
     let best_rate = history.iter().map(|r| r.samples_per_s).fold(0.0, f64::max);
     eprintln!(
         "saved {} (best epoch {:?}, validation angular error {}°; up to {best_rate:.0} training samples/s)",

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Leave-one-building-out on the real buildings of ../shared/maps (issue "GuidanceNet that
+# earns its place"): for each building, a `cspace` GuidanceNet trained on the shipped
+# model's data without that building (validated on generated buildings 121-124), then
+# `tandem eval` (plain RRT, guided RRT, sweep; 5 seeds, 100 ms budget) on it.
+# Needs the data of scripts/train-default-model.sh (WORK_DIR/data).
+# Usage: scripts/eval-lobo.sh [WORK_DIR] [OUT_DIR]   (defaults target/default-model, target/lobo)
+# EPOCHS (default 6) bounds each fold's training; N (default 150) deviations per test floor.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-target/default-model}
+out=${2:-target/lobo}
+epochs=${EPOCHS:-6}
+n=${N:-150}
+m=../shared/maps
+cargo build --release -q --bin tandem
+bin=target/release/tandem
+val=(generated:seed=121 generated:seed=122 generated:seed=123 generated:seed=124)
+declare -A floors=(
+  [intel]="$m/intel_lab/intel.yaml"
+  [aces]="$m/ut_aces/aces.yaml"
+  [gdc]="$m/utexas_gdc/1.yaml $m/utexas_gdc/2.yaml $m/utexas_gdc/3.yaml $m/utexas_gdc/4.yaml"
+  [willow]="$m/willow_garage/willow-full-0.05.yaml"
+)
+for building in ${BUILDINGS:-intel aces gdc willow}; do
+  read -r -a test_maps <<< "${floors[$building]}"
+  model="$out/$building/model"
+  if [ ! -f "$model/model.json" ]; then
+    $bin train --data "$work/data" --exclude-maps "${test_maps[@]}" --val-maps "${val[@]}" --out "$model" \
+      --arch cspace --epochs "$epochs" --patience 2 --batch 64 --seed 1
+  fi
+  per_floor=$(( n / ${#test_maps[@]} ))
+  $bin eval --model "$model" --test-maps "${test_maps[@]}" --n "$per_floor" --seeds 5 --budget-ms 100 \
+    --out "$out/$building/results.json" --plot "$out/$building/fig2.png" 2>&1 | tee "$out/$building/eval.log"
+done
