@@ -257,7 +257,7 @@ pub fn learning_curves_svg(history: &[EpochReport], title: &str, subtitle: &str)
                 r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"#,
                 left - 6.0,
                 yy + 4.0,
-                if hi >= 10.0 { format!("{v:.0}") } else { format!("{v:.3}") }
+                if hi >= 1.0 { format!("{v:.1}") } else { format!("{v:.3}") }
             );
         }
         let step = (history.len() / 10).max(1);

@@ -219,13 +219,16 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
     }
     trained.save(&args.out).with_context(|| format!("{}: cannot save the model", args.out.display()))?;
     super::write_json(&history, Some(&args.out.join("metrics.json")))?;
+    let validation = match val_maps.len() {
+        0 => "no validation buildings".to_string(),
+        1 | 2 => format!("validation on {} samples of {}", val_set.len(), val_maps.join(", ")),
+        n => format!("validation on {} samples of {n} other buildings", val_set.len()),
+    };
     let subtitle = format!(
-        "{} network, {} training samples from {} buildings, validation on {} samples of {}",
+        "{} network, {} training samples from {} buildings, {validation}",
         config.net.arch.name(),
         train_set.len(),
         train_maps.len(),
-        val_set.len(),
-        if val_maps.is_empty() { "none".to_string() } else { val_maps.join(", ") }
     );
     let svg = tandem::plot::learning_curves_svg(&history, "GuidanceNet learning curves", &subtitle);
     let curves = args.out.join("learning_curves.svg");
