@@ -33,6 +33,20 @@ fn present(rows: &[&Comparison]) -> impl Iterator<Item = &'static Series> {
 /// The figure for the per-length comparisons (the all-lengths entry is ignored).
 pub fn fig2_svg(comparisons: &[Comparison], title: &str, subtitle: &str) -> String {
     let rows: Vec<&Comparison> = comparisons.iter().filter(|c| c.length.is_some()).collect();
+    let mut svg = two_panel_header(title, subtitle);
+    let lengths: Vec<f64> = rows.iter().filter_map(|c| c.length).map(f64::from).collect();
+    let (x_min, x_max) = match (lengths.first(), lengths.last()) {
+        (Some(&a), Some(&b)) => (a - 0.5, b + 0.5),
+        _ => (1.5, 6.5),
+    };
+    time_panel(&mut svg, &rows, MARGIN_L, (x_min, x_max));
+    success_panel(&mut svg, &rows, MARGIN_L + PANEL_W + GAP, (x_min, x_max));
+    svg.push_str("</svg>\n");
+    svg
+}
+
+/// The opening of a two-panel figure: the SVG element, a white page, title and subtitle.
+fn two_panel_header(title: &str, subtitle: &str) -> String {
     let width = MARGIN_L + PANEL_W + GAP + PANEL_W + 30.0;
     let height = MARGIN_T + PANEL_H + MARGIN_B + 20.0;
     let mut svg = String::new();
@@ -49,14 +63,6 @@ pub fn fig2_svg(comparisons: &[Comparison], title: &str, subtitle: &str) -> Stri
         width / 2.0,
         xml(subtitle)
     );
-    let lengths: Vec<f64> = rows.iter().filter_map(|c| c.length).map(f64::from).collect();
-    let (x_min, x_max) = match (lengths.first(), lengths.last()) {
-        (Some(&a), Some(&b)) => (a - 0.5, b + 0.5),
-        _ => (1.5, 6.5),
-    };
-    time_panel(&mut svg, &rows, MARGIN_L, (x_min, x_max));
-    success_panel(&mut svg, &rows, MARGIN_L + PANEL_W + GAP, (x_min, x_max));
-    svg.push_str("</svg>\n");
     svg
 }
 
@@ -214,22 +220,7 @@ type Panel<'a> = (f64, &'a str, &'a [EpochPoint], [(&'a str, &'a str); 2]);
 /// A training run's learning curves: training and validation loss (left) and the validation
 /// angular error (right) against the epoch, the kept epoch marked.
 pub fn learning_curves_svg(history: &[EpochReport], title: &str, subtitle: &str) -> String {
-    let width = MARGIN_L + PANEL_W + GAP + PANEL_W + 30.0;
-    let height = MARGIN_T + PANEL_H + MARGIN_B + 20.0;
-    let mut svg = String::new();
-    let _ = writeln!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="13">"#
-    );
-    let _ = writeln!(svg, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ =
-        writeln!(svg, r#"<text x="{}" y="22" font-size="16" text-anchor="middle">{}</text>"#, width / 2.0, xml(title));
-    let _ = writeln!(
-        svg,
-        r##"<text x="{}" y="42" fill="#555" text-anchor="middle">{}</text>"##,
-        width / 2.0,
-        xml(subtitle)
-    );
+    let mut svg = two_panel_header(title, subtitle);
     let epochs = history.len().max(1) as f64;
     let best = history.iter().filter(|r| r.is_best).map(|r| r.epoch).next_back();
     let loss: Vec<EpochPoint> = history.iter().map(|r| (r.epoch as f64, Some(r.train_loss), r.val_loss)).collect();
