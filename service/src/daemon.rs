@@ -376,7 +376,7 @@ impl<'a> Planners<'a> {
         Ok(Self {
             sweep: Sweep::new(checker, prepared, options.sweep)?,
             rrt: Rrt::new(checker, options.rrt),
-            guided: Guided::new(checker, predictor, options.guided),
+            guided: Guided::with_prepared(checker, predictor, prepared, options.guided)?,
             system: *checker.system(),
         })
     }

@@ -166,10 +166,12 @@ fn a_robot_pushed_into_a_wall_faster_than_it_can_turn_has_no_plan() {
 }
 
 /// Guided RRT stays valid whatever the guidance says: guided by the lattice's own plan, and
-/// guided by a prediction pointing the wrong way.
+/// guided by a prediction pointing the wrong way — growing the tree alone, and following
+/// the prediction on the prepared map first.
 #[test]
 fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
     use tandem_core::planner::{Guided, GuidedOptions};
+    use tandem_core::prepared::PreparedMap;
     /// A prediction fixed in advance.
     struct Fixed(Vec<f64>);
     impl Predictor for Fixed {
@@ -179,25 +181,82 @@ fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
     }
     let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let prepared = PreparedMap::new(&checker, Default::default());
     let cases = sample_cases(&map, &checker, 30, 17, &SamplingOptions::default()).unwrap();
-    let (mut feasible, mut solved_good) = (0, 0);
+    let (mut feasible, mut solved_good, mut followed_good, mut followed_wrong) = (0, 0, 0, 0);
+    fn guided<'a>(
+        checker: &'a CollisionChecker,
+        prepared: &'a PreparedMap,
+        predictor: &'a dyn Predictor,
+        follow: bool,
+    ) -> Guided<'a> {
+        let options = GuidedOptions { follow, ..GuidedOptions::default() };
+        Guided::with_prepared(checker, Some(predictor), prepared, options).unwrap()
+    }
     for (i, case) in cases.iter().enumerate() {
         let dev = case.deviation().unwrap();
         let lattice = plan(&checker, &dev, Planner::Lattice, 0);
         let wrong = Fixed(vec![dev.theta0() + std::f64::consts::PI; dev.path().points().len()]);
-        let bad = Guided::new(&checker, Some(&wrong), GuidedOptions::default()).solve(&dev, &search(i as u64));
-        assert_valid(&map, &dev, &bad.outcome, &format!("case {i} guided wrong"));
-        assert!(bad.stats.inference_ms.is_some());
-        assert_eq!((bad.planner, bad.fallback.clone()), (Planner::Guided, None));
+        for follow in [false, true] {
+            let bad = guided(&checker, &prepared, &wrong, follow).solve(&dev, &search(i as u64));
+            assert_valid(&map, &dev, &bad.outcome, &format!("case {i} guided wrong (follow {follow})"));
+            assert!(bad.stats.inference_ms.is_some());
+            assert_eq!((bad.planner, bad.fallback.clone()), (Planner::Guided, None));
+            followed_wrong += usize::from(follow && bad.plan().is_some());
+        }
         if let Some(plan) = lattice.plan() {
             feasible += 1;
             let good = Fixed(plan.theta_at_vertices(&dev));
-            let result = Guided::new(&checker, Some(&good), GuidedOptions::default()).solve(&dev, &search(i as u64));
+            let result = guided(&checker, &prepared, &good, false).solve(&dev, &search(i as u64));
             assert_valid(&map, &dev, &result.outcome, &format!("case {i} guided good"));
             solved_good += usize::from(result.plan().is_some());
+            let followed = guided(&checker, &prepared, &good, true).solve(&dev, &search(i as u64));
+            assert_valid(&map, &dev, &followed.outcome, &format!("case {i} guided good, followed"));
+            followed_good += usize::from(followed.plan().is_some());
         }
     }
     assert!(feasible > 0 && solved_good as f64 >= 0.95 * feasible as f64, "{solved_good} of {feasible}");
+    assert!(followed_good as f64 >= 0.95 * feasible as f64, "followed: {followed_good} of {feasible}");
+    assert!(followed_wrong as f64 >= 0.95 * feasible as f64, "followed wrong: {followed_wrong} of {feasible}");
+}
+
+/// Following the prediction on the prepared map: where the prediction is a certified plan
+/// (the sweep's own), it is taken as it is — no step beyond it tried; where it points the
+/// wrong way, the lattice search around it still plans.
+#[test]
+fn following_a_certified_prediction_takes_it_as_it_is() {
+    use tandem_core::planner::guided::Guidance;
+    use tandem_core::planner::{Sweep, SweepOptions, Timing};
+    use tandem_core::prepared::PreparedMap;
+    let map = tandem_core::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let prepared = PreparedMap::new(&checker, Default::default());
+    let mut sweep = Sweep::new(&checker, &prepared, SweepOptions::default()).unwrap();
+    let cases = sample_cases(&map, &checker, 40, 23, &SamplingOptions::default()).unwrap();
+    let (mut certified, mut as_is) = (0, 0);
+    for (i, case) in cases.iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let own = sweep.solve(&dev, &search(0));
+        let Some(plan) = own.plan() else { continue };
+        if own.stats.band_checks.is_some() {
+            continue; // planned by exact checks: not on the masks' terms
+        }
+        certified += 1;
+        let guidance = Guidance::new(&dev, plan.theta_at_vertices(&dev)).unwrap();
+        let followed = sweep.follow(&dev, &guidance, 0, &search(0), Timing::from_now()).expect("certified plan");
+        assert_valid(&map, &dev, &followed.outcome, &format!("case {i} followed"));
+        let again = sweep.follow(&dev, &guidance, 0, &search(7), Timing::from_now()).expect("certified plan");
+        assert_eq!(followed.outcome, again.outcome, "case {i}: following is deterministic");
+        as_is += usize::from(followed.stats.iterations == followed.stats.tree_size);
+        let wrong = Guidance::new(&dev, vec![dev.theta0() + 2.0; dev.path().points().len()]).unwrap();
+        if let Some(detour) = sweep.follow(&dev, &wrong, 20_000, &search(0), Timing::from_now()) {
+            assert_valid(&map, &dev, &detour.outcome, &format!("case {i} followed wrong"));
+        }
+    }
+    assert!(certified > 10, "{certified}");
+    // The sweep's plan bends between path vertices, the guidance interpolates linearly:
+    // most, not all, are taken without a detour.
+    assert!(as_is as f64 >= 0.8 * certified as f64, "{as_is} of {certified} taken as they are");
 }
 
 #[test]
@@ -233,6 +292,14 @@ fn guided_plans_with_the_shipped_guidancenet_are_valid() {
             assert_eq!(result.fallback, None, "{name} case {i}: the model predicts");
             assert!(result.stats.inference_ms.is_some_and(|t| t > 0.0 && t <= result.stats.time_ms));
             assert_valid(map, &dev, &result.outcome, &format!("{name} case {i} guided"));
+            // Following the prediction on the prepared map first.
+            let config = PlannerConfig::default_for(Planner::Guided);
+            let followed = AnyPlanner::with_prepared(&checker, &config, Some(&predictor), Some(&prepared))
+                .unwrap()
+                .solve(&dev, &search(i as u64));
+            assert_eq!(followed.fallback, None, "{name} case {i}: the model predicts");
+            assert_valid(map, &dev, &followed.outcome, &format!("{name} case {i} guided, followed"));
+            assert!(followed.plan().is_some() || result.plan().is_none(), "{name} case {i}: following lost a plan");
             if plan(&checker, &dev, Planner::Lattice, 0).plan().is_some() {
                 feasible += 1;
                 solved += usize::from(result.plan().is_some());

@@ -16,7 +16,8 @@ use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::planner::{
-    DEFAULT_MAX_ITERATIONS, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search, Sweep, SweepOptions,
+    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search, Sweep,
+    SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
@@ -67,6 +68,13 @@ pub struct EvalArgs {
     /// Guided RRT: standard deviation of θ around the prediction (rad).
     #[arg(long, default_value_t = GuidedOptions::default().sigma)]
     sigma: f64,
+    /// Guided RRT: most exact motion checks that following the prediction on the prepared
+    /// map may spend before the tree grows.
+    #[arg(long, default_value_t = GuidedOptions::default().follow_checks)]
+    follow_checks: u64,
+    /// Guided RRT as in the paper: no following on the prepared map, the tree alone.
+    #[arg(long)]
+    no_follow: bool,
     /// Parallel runs; 1 (the default) keeps timings clean.
     #[arg(long, default_value_t = 1)]
     jobs: usize,
@@ -77,6 +85,9 @@ struct MapOutcome {
     label: String,
     cases: usize,
     feasible: usize,
+    /// Of those, the deviations whose predicted sequence alone is a valid plan.
+    sequence_valid: usize,
+    undecided: usize,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
     predictions: Vec<(Vec<f64>, Vec<f64>)>,
@@ -107,7 +118,13 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     if !((0.0..=1.0).contains(&args.guided_share) && args.sigma.is_finite() && args.sigma > 0.0) {
         bail!("--guided-share must be in [0, 1] and --sigma a positive angle");
     }
-    let guided = GuidedOptions { guided_share: args.guided_share, sigma: args.sigma, ..GuidedOptions::default() };
+    let guided = GuidedOptions {
+        guided_share: args.guided_share,
+        sigma: args.sigma,
+        follow: !args.no_follow,
+        follow_checks: args.follow_checks,
+        ..GuidedOptions::default()
+    };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(args.jobs.max(1)).build()?;
     let mut outcomes = Vec::new();
     for map_ref in &test_maps {
@@ -133,8 +150,10 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             prepare_started.elapsed().as_secs_f64() * 1e3,
             prepared.stats().bytes as f64 / 1e6
         );
+        let exact = checker.with_safety_margin(EXACT_MARGIN)?;
         let contenders = Contenders {
             checker: &checker,
+            exact: &exact,
             prepared: &prepared,
             predictor: &predictor,
             paper: paper.as_ref(),
@@ -158,13 +177,17 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             label: map_ref.label(),
             cases: cases.len(),
             feasible: 0,
+            sequence_valid: 0,
+            undecided: 0,
             runs: Vec::new(),
             plans: Vec::new(),
             predictions: Vec::new(),
         };
         for c in per_case {
+            outcome.undecided += usize::from(c.undecided);
             if let Some(p) = c.prediction {
                 outcome.feasible += 1;
+                outcome.sequence_valid += usize::from(c.sequence_valid);
                 outcome.predictions.push(p);
             }
             outcome.runs.extend(c.runs);
@@ -198,7 +221,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         budget_ms: args.budget_ms,
         guided_options: guided,
         seeds: args.seeds,
-        protocol: "per deviation: the sweep's proof marks infeasible (skipped); then for each seed plain RRT, guided RRT (and with --paper-model the paper's network's) and the sweep, order alternating; time includes inference; a failure counts as the budget; angular error against the lattice's least-rotation plans",
+        protocol: "per deviation: the sweep's proof marks infeasible (skipped); then for each seed plain RRT, guided RRT (and with --paper-model the paper's network's) and the sweep, order alternating; a deviation that no planner of the run nor the lattice plans is undecided and left out; time includes inference; a failure counts as the budget; angular error against the lattice's least-rotation plans",
         machine: Machine { cpus: std::thread::available_parallelism().map_or(1, |n| n.get()), jobs: args.jobs },
         angular_error: AngularError::of(&all_predictions),
         angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&all_predictions)),
@@ -209,6 +232,8 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 map: &o.label,
                 cases: o.cases,
                 feasible: o.feasible,
+                undecided: o.undecided,
+                sequence_valid: o.sequence_valid,
                 angular_error: AngularError::of(&o.predictions),
                 angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&o.predictions)),
                 comparisons: compare(&o.runs, args.budget_ms),
@@ -266,16 +291,27 @@ struct Machine {
 struct MapResults<'a> {
     map: &'a str,
     cases: usize,
+    /// Deviations with a known plan: the ones compared.
     feasible: usize,
+    /// Neither planned by any planner of the run nor proven infeasible: left out.
+    undecided: usize,
+    /// Deviations with a plan whose predicted sequence alone is valid.
+    sequence_valid: usize,
     angular_error: Option<AngularError>,
     angular_error_of_theta0_throughout: Option<AngularError>,
     comparisons: Vec<Comparison>,
 }
 
-/// The results of one deviation: `prediction` (θ̂, lattice label) is `None` when the lattice
-/// marks it infeasible, and then nothing runs.
+/// The results of one deviation: `prediction` (θ̂, lattice label) is `None` when the sweep
+/// proves it infeasible (then nothing runs) or when it is `undecided`: no planner of the run
+/// (nor the lattice) found a plan and none is proven impossible, so that no time to a plan
+/// can be compared on it.
 struct CaseOutcome {
     prediction: Option<(Vec<f64>, Vec<f64>)>,
+    /// The predicted sequence alone (turn-clamped) is valid: it passes the motion checks of
+    /// the exact model (SPEC §6, the 1 mm checker).
+    sequence_valid: bool,
+    undecided: bool,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
 }
@@ -283,6 +319,8 @@ struct CaseOutcome {
 /// The planners `eval` compares on one deviation, built once per test map.
 struct Contenders<'a> {
     checker: &'a CollisionChecker,
+    /// The same at the exact model (margin [`EXACT_MARGIN`]): what "valid" means.
+    exact: &'a CollisionChecker,
     prepared: &'a PreparedMap,
     predictor: &'a NetPredictor<'a>,
     /// The paper's network beside it, when evaluated.
@@ -291,14 +329,21 @@ struct Contenders<'a> {
     budget: Duration,
 }
 
-impl Contenders<'_> {
+impl<'a> Contenders<'a> {
     fn eval_case(&self, map_ref: &MapRef, case: usize, spec: &CaseSpec, seeds: u64) -> CaseOutcome {
-        let empty = CaseOutcome { prediction: None, runs: Vec::new(), plans: Vec::new() };
+        let empty = CaseOutcome {
+            prediction: None,
+            sequence_valid: false,
+            undecided: false,
+            runs: Vec::new(),
+            plans: Vec::new(),
+        };
         let Ok(deviation) = Deviation::from_pairs(spec.theta0, &spec.human_path) else { return empty };
         let Ok(mut sweep) = Sweep::new(self.checker, self.prepared, SweepOptions::default()) else { return empty };
         let search = || Search { max_iterations: DEFAULT_MAX_ITERATIONS, ..Search::within(self.budget) };
         // The sweep's proof marks a deviation infeasible: then no planner can succeed.
-        if sweep.solve(&deviation, &search()).status() == tandem_core::PlanStatus::Infeasible {
+        let first = sweep.solve(&deviation, &search());
+        if first.status() == tandem_core::PlanStatus::Infeasible {
             return empty;
         }
         // The angular error is measured against the lattice's least-rotation plans.
@@ -306,10 +351,25 @@ impl Contenders<'_> {
         let label = lattice.plan().map(|p| p.theta_at_vertices(&deviation)).unwrap_or_default();
         let prediction = self.predictor.predict_thetas(&deviation).unwrap_or_default();
         let length = deviation.path().length().round() as u32;
-        let mut out = CaseOutcome { prediction: Some((prediction, label)), runs: Vec::new(), plans: Vec::new() };
+        let planned = first.plan().is_some() || lattice.plan().is_some();
+        // The sequence alone: the tree's first try, with no search iteration allowed.
+        let sequence_only = GuidedOptions { follow: false, ..self.guided };
+        let sequence_valid = Guided::new(self.exact, Some(self.predictor), sequence_only)
+            .solve(&deviation, &Search { max_iterations: 0, ..search() })
+            .plan()
+            .is_some();
+        let mut out = CaseOutcome {
+            prediction: Some((prediction, label)),
+            sequence_valid,
+            undecided: false,
+            runs: Vec::new(),
+            plans: Vec::new(),
+        };
         let mut rrt = Rrt::new(self.checker, self.guided.rrt);
-        let mut guided = Guided::new(self.checker, Some(self.predictor), self.guided);
-        let mut paper = self.paper.map(|p| Guided::new(self.checker, Some(p), self.guided));
+        let guided_on =
+            |p: &'a NetPredictor<'a>| Guided::with_prepared(self.checker, Some(p), self.prepared, self.guided);
+        let Ok(mut guided) = guided_on(self.predictor) else { return empty };
+        let Ok(mut paper) = self.paper.map(guided_on).transpose() else { return empty };
         // (planner, with the paper's network)
         let mut order = vec![(Planner::Rrt, false), (Planner::Guided, false), (Planner::Sweep, false)];
         if paper.is_some() {
@@ -348,6 +408,9 @@ impl Contenders<'_> {
                 record.seed = Some(seed);
                 out.plans.push(record);
             }
+        }
+        if !planned && !out.runs.iter().any(|r| r.success) && out.plans.iter().all(|p| p.waypoints.is_empty()) {
+            return CaseOutcome { undecided: true, ..empty };
         }
         out
     }
@@ -396,7 +459,20 @@ fn write_plot(svg: &str, path: &Path) -> Result<()> {
 
 /// Per-length summary on stderr.
 fn print_map(o: &MapOutcome, budget_ms: f64) {
-    eprintln!("{}: {} deviations, {} not proven infeasible by the sweep", o.label, o.cases, o.feasible);
+    eprintln!(
+        "{}: {} deviations, {} with a plan (compared), {} proven infeasible by the sweep, {} undecided (no planner found a plan, none proven impossible: left out)",
+        o.label,
+        o.cases,
+        o.feasible,
+        o.cases - o.feasible - o.undecided,
+        o.undecided
+    );
+    eprintln!(
+        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %)",
+        o.sequence_valid,
+        o.feasible,
+        100.0 * o.sequence_valid as f64 / o.feasible.max(1) as f64
+    );
     if let Some(e) = AngularError::of(&o.predictions) {
         let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);
         eprintln!(

@@ -2,11 +2,22 @@
 //! the samples is drawn near the predicted orientation, θ ~ N(θ̂(s), σ²), and the predicted
 //! sequence itself is tried first. The prediction may come from GuidanceNet or anywhere else;
 //! a wrong one only costs time — every edge is still checked, so plans stay valid.
+//!
+//! With a prepared map ([`Guided::with_prepared`]), where the predicted sequence itself is
+//! not free, the prediction is followed on the sweep's inner lattice ([`Sweep::follow`]):
+//! step by step, certified by the map's orientation masks (microseconds where they decide),
+//! and where a stretch of it is blocked, the nearest certified detour, searched depth first
+//! around the prediction — with a bounded number of exact checks where the masks cannot
+//! decide. Only when that finds nothing does the tree grow. A right prediction is answered
+//! at the cost of its motion checks, a nearly right one at the masks' cost, and a wrong one
+//! costs the lattice search around it before plain RRT's work.
 
 use super::rrt::{Rrt, RrtOptions, Sampler, UniformSampler};
-use super::{FallbackReason, PlanResult, Search, Timing, elapsed_ms};
+use super::sweep::{Sweep, SweepError, SweepOptions};
+use super::{FallbackReason, PlanOutcome, PlanResult, Search, Timing, elapsed_ms};
 use crate::collision::{CollisionChecker, State};
 use crate::deviation::Deviation;
+use crate::prepared::PreparedMap;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -23,6 +34,11 @@ pub struct GuidedOptions {
     pub sigma: f64,
     /// The RRT it grows, and its fallback.
     pub rrt: RrtOptions,
+    /// Follow the prediction on the prepared map's lattice before growing the tree (when
+    /// the planner has a prepared map).
+    pub follow: bool,
+    /// Most exact motion checks that following may spend where the masks cannot decide.
+    pub follow_checks: u64,
 }
 
 impl Default for GuidedOptions {
@@ -31,7 +47,13 @@ impl Default for GuidedOptions {
         // `tandem eval --guided-share --sigma`): 0.7/0.25 concentrated the tree on a wrong
         // prediction (search 3× slower than plain RRT); 0.5/0.5 left the search as fast as
         // plain RRT's and was best on the slowest tenth.
-        Self { guided_share: 0.5, sigma: 0.5, rrt: RrtOptions::default() }
+        Self {
+            guided_share: 0.5,
+            sigma: 0.5,
+            rrt: RrtOptions::default(),
+            follow: true,
+            follow_checks: SweepOptions::default().max_band_checks,
+        }
     }
 }
 
@@ -128,6 +150,8 @@ pub struct Guided<'a> {
     rrt: Rrt<'a>,
     predictor: Option<&'a dyn Predictor>,
     options: GuidedOptions,
+    /// The lattice the prediction is followed on first (boxed: it holds its level buffers).
+    sweep: Option<Box<Sweep<'a>>>,
 }
 
 impl std::fmt::Debug for dyn Predictor + '_ {
@@ -139,7 +163,22 @@ impl std::fmt::Debug for dyn Predictor + '_ {
 impl<'a> Guided<'a> {
     /// A guided planner on `checker` that asks `predictor` (none: always plain RRT).
     pub fn new(checker: &'a CollisionChecker, predictor: Option<&'a dyn Predictor>, options: GuidedOptions) -> Self {
-        Self { rrt: Rrt::new(checker, options.rrt), predictor, options }
+        Self { rrt: Rrt::new(checker, options.rrt), predictor, options, sweep: None }
+    }
+
+    /// A guided planner that follows the prediction on `prepared`'s lattice before it grows
+    /// the tree (unless `options.follow` is off).
+    ///
+    /// # Errors
+    /// [`SweepError`] when `prepared` is not a preparation of `checker`'s map and footprint.
+    pub fn with_prepared(
+        checker: &'a CollisionChecker,
+        predictor: Option<&'a dyn Predictor>,
+        prepared: &'a PreparedMap,
+        options: GuidedOptions,
+    ) -> Result<Self, SweepError> {
+        let sweep = Sweep::new(checker, prepared, SweepOptions::default())?;
+        Ok(Self { sweep: Some(Box::new(sweep)), ..Self::new(checker, predictor, options) })
     }
 
     /// Guided RRT on one deviation; its time includes the inference (SPEC §7).
@@ -156,7 +195,22 @@ impl<'a> Guided<'a> {
                     share: self.options.guided_share,
                     sigma: self.options.sigma,
                 };
-                self.rrt.search(deviation, search, &mut sampler, &guidance.waypoints(), timing)
+                let mut guess = guidance.waypoints();
+                if let Some(sweep) = self.sweep.as_mut().filter(|_| self.options.follow) {
+                    // The sequence itself first (a few motion checks where it is free), then
+                    // the lattice around it, then the tree (without trying it again).
+                    let sequence_only = Search { max_iterations: 0, ..*search };
+                    let first = self.rrt.search(deviation, &sequence_only, &mut sampler, &guess, timing);
+                    if !matches!(first.outcome, PlanOutcome::NoPlan { .. }) {
+                        return first;
+                    }
+                    if let Some(result) = sweep.follow(deviation, &guidance, self.options.follow_checks, search, timing)
+                    {
+                        return result;
+                    }
+                    guess.clear();
+                }
+                self.rrt.search(deviation, search, &mut sampler, &guess, timing)
             }
             Err(why) => {
                 tracing::debug!(%why, "guided planner unavailable: plain RRT answers");

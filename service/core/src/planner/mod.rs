@@ -280,7 +280,8 @@ impl<'a> AnyPlanner<'a> {
         }
     }
 
-    /// [`AnyPlanner::new`], with the sweep planning on `prepared` when given.
+    /// [`AnyPlanner::new`], with the sweep planning on `prepared` when given, and the guided
+    /// planner following its prediction there first.
     ///
     /// # Errors
     /// [`SweepError`] when `prepared` is not a preparation of `checker`'s map and footprint.
@@ -293,6 +294,9 @@ impl<'a> AnyPlanner<'a> {
         match (config, prepared) {
             (PlannerConfig::Sweep(options), Some(prepared)) => {
                 Ok(Self::Sweep(Box::new(Sweep::new(checker, prepared, *options)?)))
+            }
+            (PlannerConfig::Guided(options), Some(prepared)) => {
+                Ok(Self::Guided(Guided::with_prepared(checker, predictor, prepared, *options)?))
             }
             _ => Ok(Self::new(checker, config, predictor)),
         }

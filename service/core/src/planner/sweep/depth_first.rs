@@ -23,6 +23,7 @@ use crate::collision::{MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::planner::{NoPlanReason, Search};
 use crate::prepared::{BIN_WIDTH, BINS, PreparedMap};
+use crate::system::wrap_angle;
 use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
 use std::time::Instant;
@@ -84,6 +85,11 @@ impl Grid {
     /// The bin of lattice state f.
     fn bin(&self, f: usize) -> usize {
         f / self.r
+    }
+    /// The lattice state whose orientation is nearest θ (any unwrapped angle).
+    fn nearest(&self, theta: f64) -> usize {
+        let local = (theta + PI).rem_euclid(TAU) / self.step();
+        (local.floor().max(0.0) as usize).min(self.states() - 1)
     }
     fn wrap(&self, f: i64) -> usize {
         f.rem_euclid(self.states() as i64) as usize
@@ -148,14 +154,18 @@ impl Sweep<'_> {
         } else {
             0.0
         };
-        // Level 1's candidates: within the turn bound from θ0, least rotation first.
+        // Level 1's candidates: within the turn bound from θ0, least rotation first (or
+        // nearest the prediction first).
         let reach = (r * lv.m) as i64 + 1;
-        let mut first: Vec<(f64, usize)> = (-reach..=reach)
-            .map(|j| ((j as f64 * grid.step() - grid.offset).abs(), j))
-            .filter(|&(cost, _)| cost <= lv.turn)
-            .map(|(cost, j)| (cost, grid.wrap(grid.f0 as i64 + j)))
+        let aim = self.preferred.get(1).map(|&t| wrap_angle(t - deviation.theta0()));
+        let mut first: Vec<(f64, f64, usize)> = (-reach..=reach)
+            .map(|j| (j as f64 * grid.step() - grid.offset, j))
+            .filter(|&(turn, _)| turn.abs() <= lv.turn)
+            .map(|(turn, j)| {
+                (aim.map_or(turn.abs(), |aim| (turn - aim).abs()), turn.abs(), grid.wrap(grid.f0 as i64 + j))
+            })
             .collect();
-        first.sort_by(|a, b| a.0.total_cmp(&b.0));
+        first.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
 
         if !resume {
             self.bins.clear();
@@ -175,17 +185,13 @@ impl Sweep<'_> {
             if expansions.is_multiple_of(DEADLINE_EVERY) && Instant::now() >= search.deadline {
                 break Err(NoPlanReason::TimeBudget);
             }
-            let k = self.cursor[i];
-            self.cursor[i] += 1;
             let a = self.bins[i];
             let candidate = if i == 0 {
-                first.get(k).map(|&(_, b)| b)
+                let k = self.cursor[i];
+                self.cursor[i] += 1;
+                first.get(k).map(|&(_, _, b)| b)
             } else {
-                // 0, then ±1 … ±r·m, the previous step's turn direction first.
-                let d = k.div_ceil(2) as i64;
-                let sign = if grid.signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };
-                let d = if k % 2 == 1 { sign * d } else { -sign * d };
-                (k <= 2 * r * lv.m).then(|| grid.wrap(a as i64 + d))
+                self.next_turn(i, a, &grid, lv.m).map(|d| grid.wrap(a as i64 + d))
             };
             let Some(b) = candidate else {
                 // Every step from this state is exhausted: back out.
@@ -223,6 +229,37 @@ impl Sweep<'_> {
             work.checks += motion.checks;
         }
         result.map_err(|reason| DeadEnd { deepest: self.deepest, reason })
+    }
+
+    /// The next turn (in lattice steps) to try from state `a` at level i ≥ 1, advancing its
+    /// cursor; `None` when every turn within the bound ±r·m has been tried. The order is by
+    /// distance from a centre: no turn (least rotation), or the turn nearest the predicted
+    /// orientation at level i + 1 when there is one; ties go the previous step's way.
+    fn next_turn(&mut self, i: usize, a: usize, grid: &Grid, m: usize) -> Option<i64> {
+        let most = (grid.r * m) as i64;
+        let previous = if grid.signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };
+        let (centre, sign) = match self.preferred.get(i + 1) {
+            Some(&theta) => {
+                let want = grid.signed(grid.nearest(theta), a);
+                let centre = want.clamp(-most, most);
+                let sign = if want != centre { -want.signum() } else { previous };
+                (centre, sign)
+            }
+            None => (0, previous),
+        };
+        loop {
+            let k = self.cursor[i];
+            if k > 4 * most as usize {
+                return None;
+            }
+            self.cursor[i] += 1;
+            // centre, centre ± 1, …: the sign's side first.
+            let d = k.div_ceil(2) as i64;
+            let turn = centre + if k % 2 == 1 { sign * d } else { -sign * d };
+            if turn.abs() <= most {
+                return Some(turn);
+            }
+        }
     }
 
     /// The lattice states from which level n may still be reached, by the outer masks: a
@@ -275,15 +312,17 @@ impl Sweep<'_> {
 
     /// The query-time clearance bound of segment i and bin b (cached per solve).
     fn bound(&mut self, i: usize, b: usize, whole_bin: bool) -> f64 {
-        let cache = if whole_bin { &mut self.clb[i][b] } else { &mut self.clb_stay[i][b] };
-        if cache.is_nan() {
-            let (centre, rho) = self.geo[i];
-            *cache = match &self.prepared {
-                super::Prepared::Borrowed(p) => p.inner_clearance(centre, rho, b, whole_bin),
-                super::Prepared::Shared(p) => p.inner_clearance(centre, rho, b, whole_bin),
-            };
+        let cache = if whole_bin { &mut self.clb } else { &mut self.clb_stay };
+        if let Some(known) = cache.get(i, b) {
+            return known;
         }
-        *cache
+        let (centre, rho) = self.geo[i];
+        let value = match &self.prepared {
+            super::Prepared::Borrowed(p) => p.inner_clearance(centre, rho, b, whole_bin),
+            super::Prepared::Shared(p) => p.inner_clearance(centre, rho, b, whole_bin),
+        };
+        cache.set(i, b, value);
+        value
     }
 
     /// The band's exact step of segment i from lattice state a (θ0 at level 0) to b, with

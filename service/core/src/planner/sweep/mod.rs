@@ -62,6 +62,7 @@
 //! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1.7 ms), and
 //! one undecided (the whole band budget, ~24 ms).
 
+use super::guided::Guidance;
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
 use crate::collision::{CollisionChecker, State};
 use crate::deviation::Deviation;
@@ -155,10 +156,10 @@ pub struct Sweep<'a> {
     seg: Vec<[BinMask; 3]>,
     /// Per inner segment: centre and radius of a disc holding the human's positions.
     geo: Vec<(Point2<f64>, f64)>,
-    /// Per inner segment and bin: the query-time clearance bound (NaN: not computed yet),
-    /// for θ anywhere in the bin and for θ at its centre (a step that keeps its bin).
-    clb: Vec<[f64; BINS]>,
-    clb_stay: Vec<[f64; BINS]>,
+    /// Per inner segment and bin: the query-time clearance bound once computed, for θ
+    /// anywhere in the bin and for θ at its centre (a step that keeps its bin).
+    clb: BoundCache,
+    clb_stay: BoundCache,
     /// Forward sets R_i per inner level, then the controllable part of them.
     reach: Vec<BinMask>,
     /// Chosen bin per level.
@@ -183,6 +184,9 @@ pub struct Sweep<'a> {
     grid: Grid,
     /// Depth-first search: deepest level reached.
     deepest: usize,
+    /// Per level: the predicted orientation the search tries first ([`Sweep::follow`]);
+    /// empty: least rotation first.
+    preferred: Vec<f64>,
 }
 
 /// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
@@ -259,8 +263,8 @@ impl<'a> Sweep<'a> {
             points: Vec::new(),
             seg: Vec::new(),
             geo: Vec::new(),
-            clb: Vec::new(),
-            clb_stay: Vec::new(),
+            clb: BoundCache::default(),
+            clb_stay: BoundCache::default(),
             reach: Vec::new(),
             bins: Vec::new(),
             boxes: Vec::new(),
@@ -273,6 +277,7 @@ impl<'a> Sweep<'a> {
             clearance: Vec::new(),
             grid: Grid::new(1, 0.0),
             deepest: 0,
+            preferred: Vec::new(),
         }
     }
 
@@ -308,7 +313,74 @@ impl<'a> Sweep<'a> {
         let timing = Timing { started: Instant::now(), inference_ms: None, planner: Planner::Sweep };
         self.counters.solves += 1;
         let mut work = Work::default();
+        self.preferred.clear();
         let outcome = self.run(deviation, search, &mut work);
+        self.result(outcome, &work, timing)
+    }
+
+    /// Plans along a predicted orientation θ̂(s): the guided planner's first try, cheap
+    /// because the prepared map certifies most steps. The inner lattice is searched depth
+    /// first as in the query-time refinement, but each level's candidates are taken nearest
+    /// θ̂ first, so the first descent is the prediction itself (on the lattice, within the
+    /// turn bound) and a wrong stretch costs only the detour around it. Steps are certified
+    /// by the masks or the query-time bounds at the margin, then at 0, then by at most
+    /// `exact_checks` exact motion checks (the band's). A found plan is valid by
+    /// construction; its `iterations` count the lattice steps tried (as many as its
+    /// `tree_size`, the levels: the prediction was taken as it is). `None`: nothing found
+    /// on those terms, and nothing proven either — the caller searches on.
+    pub fn follow(
+        &mut self,
+        deviation: &Deviation,
+        guidance: &Guidance,
+        exact_checks: u64,
+        search: &Search,
+        timing: Timing,
+    ) -> Option<PlanResult> {
+        let mut work = Work::default();
+        let lv = self.prologue(deviation, &mut work).ok()?;
+        self.preferred.clear();
+        self.preferred.extend((0..=lv.n).map(|i| guidance.at(lv.s(i))));
+        let margin = self.prepared().safety_margin();
+        let wide = self.prepared().options().wide_clearance.max(margin);
+        self.reset_bounds(&lv);
+        let mut found = None;
+        for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
+            match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, &mut work) {
+                Ok(()) => {
+                    let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
+                    work.min_clearance = robot.min(work.human_clearance);
+                    found = Some(self.plan(deviation, &lv));
+                    break;
+                }
+                Err(end) if end.reason == NoPlanReason::TimeBudget => break,
+                Err(_) => {}
+            }
+        }
+        // Exact checks where the masks cannot decide: on the bin centres, then (where they
+        // hold no plan) on the band's finer lattice, within `exact_checks` in all.
+        for resolution in [1, FINE_RESOLUTION] {
+            let checks = exact_checks.saturating_sub(work.band_edges);
+            if found.is_some() || checks == 0 {
+                break;
+            }
+            work.band_used = true;
+            let tier = Tier::Exact { checks, resolution, resume: false };
+            match self.depth_first(deviation, &lv, tier, search, &mut work) {
+                Ok(()) => {
+                    work.min_clearance = 0.0f64.min(work.human_clearance);
+                    found = Some(self.plan(deviation, &lv));
+                }
+                Err(end) if end.reason != NoPlanReason::Undecided => break,
+                Err(_) => {}
+            }
+        }
+        self.preferred.clear();
+        let plan = found?;
+        Some(self.result(PlanOutcome::Found(plan), &work, timing))
+    }
+
+    /// The answer of one solve, with what it cost.
+    fn result(&self, outcome: PlanOutcome, work: &Work, timing: Timing) -> PlanResult {
         let mut stats = timing.stats(work.iterations, work.levels, work.checks);
         if let PlanOutcome::Found(plan) = &outcome {
             stats.total_rotation = Some(plan.waypoints.windows(2).map(|w| (w[1].theta - w[0].theta).abs()).sum());
@@ -318,16 +390,23 @@ impl<'a> Sweep<'a> {
         if work.band_used {
             stats.band_checks = Some(work.band_checks);
         }
-        PlanResult { outcome, stats, planner: Planner::Sweep, fallback: None }
+        PlanResult { outcome, stats, planner: timing.planner, fallback: None }
     }
 
-    fn run(&mut self, deviation: &Deviation, search: &Search, work: &mut Work) -> PlanOutcome {
+    /// Fresh query-time bound caches for `lv`'s segments.
+    fn reset_bounds(&mut self, lv: &Levels) {
+        self.clb.reset(lv.n);
+        self.clb_stay.reset(lv.n);
+    }
+
+    /// What every search of a deviation starts with: its inner levels, the start (exact,
+    /// unless the masks certify it) and the human's path (exact), with each segment's cells
+    /// listed. Err: the outcome that ends the solve there.
+    fn prologue(&mut self, deviation: &Deviation, work: &mut Work) -> Result<Levels, PlanOutcome> {
         let path = deviation.path();
-        let length = path.length();
         let system = *self.checker.system();
-        let k = system.max_turn_rate;
-        let Some(lv) = inner_levels(length, k, deviation.theta0()) else {
-            return PlanOutcome::NoPlan { reason: NoPlanReason::TooLarge };
+        let Some(lv) = inner_levels(path.length(), system.max_turn_rate, deviation.theta0()) else {
+            return Err(PlanOutcome::NoPlan { reason: NoPlanReason::TooLarge });
         };
         work.levels = lv.n as u64;
 
@@ -338,7 +417,7 @@ impl<'a> Sweep<'a> {
         // The distance field's bound first, the exact disc test only near obstacles.
         let human0 = self.prepared().point_clearance(p0) - system.human_radius;
         if human0 < self.prepared().safety_margin() && band.exact_disc_clearance(p0, system.human_radius) < 0.0 {
-            return PlanOutcome::StartInCollision;
+            return Err(PlanOutcome::StartInCollision);
         }
         let q0 = Configuration::new(p0, deviation.theta0());
         let (cx, cy) = self.prepared().cell_of(p0);
@@ -347,13 +426,20 @@ impl<'a> Sweep<'a> {
         if !certified {
             work.checks += 1;
             if !self.prepared().band_checker().exact_parts_free(&q0) {
-                return PlanOutcome::StartInCollision;
+                return Err(PlanOutcome::StartInCollision);
             }
         }
         // Human path (exact) and the inner masks of every segment.
-        if let Err(s) = self.segments(deviation, &lv, work) {
-            return PlanOutcome::HumanPathBlocked { s };
-        }
+        self.segments(deviation, &lv, work).map_err(|s| PlanOutcome::HumanPathBlocked { s })?;
+        Ok(lv)
+    }
+
+    fn run(&mut self, deviation: &Deviation, search: &Search, work: &mut Work) -> PlanOutcome {
+        let k = self.checker.system().max_turn_rate;
+        let lv = match self.prologue(deviation, work) {
+            Ok(lv) => lv,
+            Err(outcome) => return outcome,
+        };
 
         // Inner: wide, margin, exact planes; the first that reaches S.
         let margin = self.prepared().safety_margin();
@@ -386,10 +472,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Query-time bounds at the exact human positions, depth first (`depth_first`).
-        self.clb.clear();
-        self.clb.resize(lv.n, [f64::NAN; BINS]);
-        self.clb_stay.clear();
-        self.clb_stay.resize(lv.n, [f64::NAN; BINS]);
+        self.reset_bounds(&lv);
         for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
             match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, work) {
                 Ok(()) => {
@@ -661,9 +744,7 @@ impl<'a> Sweep<'a> {
                 if !refined {
                     return found;
                 }
-                bits(swept)
-                    .map(|b| cache.get(i).map_or(found, |c| if c[b].is_nan() { found } else { c[b].max(found) }))
-                    .fold(f64::INFINITY, f64::min)
+                bits(swept).map(|b| cache.get(i, b).map_or(found, |c| c.max(found))).fold(f64::INFINITY, f64::min)
             };
             let here = if covered(2) {
                 wide
@@ -916,6 +997,43 @@ fn human_along_path(
         }
     }
     Ok(())
+}
+
+/// Per inner segment and bin, a query-time bound once computed. A solve computes bounds on
+/// few segments, so a segment gets its block of values when its first bound is stored, and
+/// which entries are known is kept in one bit each: starting a solve clears 36 bytes a
+/// segment. (Writing every segment's 2 KB of NaNs at the start of a solve took 0.1–0.3 ms
+/// at 6 m, and a first allocation of all of them up to 0.8 ms, measured in `tandem eval`.)
+#[derive(Debug, Default)]
+struct BoundCache {
+    /// Per segment: the index of its block in `blocks` (`u32::MAX`: none yet).
+    block_of: Vec<u32>,
+    known: Vec<BinMask>,
+    blocks: Vec<[f64; BINS]>,
+}
+
+impl BoundCache {
+    /// Forgets every entry and makes room for `segments`.
+    fn reset(&mut self, segments: usize) {
+        self.block_of.clear();
+        self.block_of.resize(segments, u32::MAX);
+        self.known.clear();
+        self.known.resize(segments, [0; 4]);
+        self.blocks.clear();
+    }
+
+    fn get(&self, i: usize, b: usize) -> Option<f64> {
+        has(*self.known.get(i)?, b).then(|| self.blocks[self.block_of[i] as usize][b])
+    }
+
+    fn set(&mut self, i: usize, b: usize, value: f64) {
+        if self.block_of[i] == u32::MAX {
+            self.block_of[i] = self.blocks.len() as u32;
+            self.blocks.push([0.0; BINS]);
+        }
+        self.known[i] = set(self.known[i], b);
+        self.blocks[self.block_of[i] as usize][b] = value;
+    }
 }
 
 /// What one solve spent and learned.
