@@ -68,7 +68,9 @@ fn benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("plan_l6");
     group.measurement_time(Duration::from_secs(10));
     let mut rrt = Rrt::new(&checker, RrtOptions::default());
-    let mut guided = Guided::new(&checker, Some(&predictor), GuidedOptions::default());
+    // As `tandem serve` runs it: following the prediction on the prepared map first.
+    let mut guided = Guided::with_prepared(&checker, Some(&predictor), &prepared, GuidedOptions::default())
+        .expect("a preparation of this checker");
     for planner in [Planner::Rrt, Planner::Guided] {
         let mut k = 0u64;
         group.bench_function(planner.name(), |b| {
