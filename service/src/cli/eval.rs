@@ -243,8 +243,13 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     };
     write_json(&results, Some(&args.out))?;
     let maps: Vec<String> = test_maps.iter().map(|m| short_name(&m.label())).collect();
+    let guided_is = if guided.follow {
+        "guided: the predicted sequence, the prepared lattice around it, then the tree"
+    } else {
+        "guided: the paper's RRT"
+    };
     let subtitle = format!(
-        "test: {} — {} deviations, {} seeds, budget {} ms",
+        "test: {} — {} deviations, {} seeds, budget {} ms; {guided_is}",
         maps.join(", "),
         outcomes.iter().map(|o| o.feasible).sum::<usize>(),
         args.seeds,

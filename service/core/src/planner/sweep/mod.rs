@@ -344,6 +344,7 @@ impl<'a> Sweep<'a> {
         let wide = self.prepared().options().wide_clearance.max(margin);
         self.reset_bounds(&lv);
         let mut found = None;
+        let mut out_of_time = false;
         for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
             match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, &mut work) {
                 Ok(()) => {
@@ -352,7 +353,10 @@ impl<'a> Sweep<'a> {
                     found = Some(self.plan(deviation, &lv));
                     break;
                 }
-                Err(end) if end.reason == NoPlanReason::TimeBudget => break,
+                Err(end) if end.reason == NoPlanReason::TimeBudget => {
+                    out_of_time = true;
+                    break;
+                }
                 Err(_) => {}
             }
         }
@@ -360,7 +364,7 @@ impl<'a> Sweep<'a> {
         // hold no plan) on the band's finer lattice, within `exact_checks` in all.
         for resolution in [1, FINE_RESOLUTION] {
             let checks = exact_checks.saturating_sub(work.band_edges);
-            if found.is_some() || checks == 0 {
+            if found.is_some() || out_of_time || checks == 0 {
                 break;
             }
             work.band_used = true;
