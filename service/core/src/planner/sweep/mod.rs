@@ -57,6 +57,11 @@
 //! lattice four times finer in θ, then the proof on such a lattice (`fine_proof`). It either
 //! finds a valid plan or answers `no_plan` — never `infeasible`, which needs a proof.
 //!
+//! **Following a prediction** ([`Sweep::follow`], the guided planner's second try): the
+//! query-time refinement's depth-first search with each level's candidates taken nearest a
+//! predicted θ̂(s) first, then the band's exact checks within a budget; plans only, never a
+//! proof, so the caller searches on when it finds none.
+//!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`): about half are certified by the masks (~60 µs), a tenth proven by
 //! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1.7 ms), and
