@@ -9,13 +9,13 @@
 //! Tandem's settings only where none exists:
 //!
 //! - event services ([`check_event`]): Tandem sends event ids up to
-//!   [`event::MONITOR_STOP`] (so `event_id_max_value` must reach it), and iceoryx2's own
+//!   `event::MONITOR_STOP` (so `event_id_max_value` must reach it), and iceoryx2's own
 //!   notifier lifecycle events must not reuse Tandem's ids (a dropped notifier's event would
 //!   read as a goodbye, a dead one's as a heartbeat). Capacity is not judged up front: a port
 //!   that finds the service full fails with [`TransportError::Full`]. A service `deadline` is
 //!   tolerated (its missed-deadline report on notify is not a failure: the notification was
 //!   delivered).
-//! - the request-response service ([`open_plan_service`]): iceoryx2 always checks the payload
+//! - the request-response service (`open_plan_service`): iceoryx2 always checks the payload
 //!   and header types (they are the protocol); everything else is adapted to.
 //!
 //! Where a setting conflicts, [`ServiceConflict`] names the service, the setting, both values,

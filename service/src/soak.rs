@@ -2,7 +2,7 @@
 //! is killed and restarted, and every request must end in exactly one of two ways — a usable
 //! plan accepted by the client's [`DeadlineMonitor`](tandem_client::DeadlineMonitor) before
 //! its deadline, or that monitor's stop action, fired exactly once. [`Ledger`] records both
-//! sides per request and [`Ledger::verdict`] counts what did not add up; [`Resources`] samples
+//! sides per request and [`Ledger::verdict`] counts what did not add up; a [`Sample`] holds
 //! the service's resident memory and iceoryx2's shared memory.
 
 use serde::Serialize;

@@ -1,6 +1,6 @@
 //! Independent checks of Tandem's output.
 //!
-//! [`reference`] is a slow, obviously correct implementation of SPEC §4 and §6 that shares no
+//! [`reference`](mod@reference) is a slow, obviously correct implementation of SPEC §4 and §6 that shares no
 //! code with the planner's fast collision path: it reads cell states from the map and does
 //! its own geometry, in the most literal way.
 

@@ -663,7 +663,7 @@ impl PreparedMap {
     }
 
     /// The query-time outer test made sharp, for bins [`Self::outer_disc_slack`] leaves open
-    /// near an obstacle: bin `b` split into [`SHARP_SPLIT`] sub-bins, each with its own δ
+    /// near an obstacle: bin `b` split into `SHARP_SPLIT` sub-bins, each with its own δ
     /// (a quarter of the bin's o·δ), and each disc's distance exact (the checker's) instead
     /// of the lattice's. Negative when every sub-bin is certainly blocked with the human at
     /// `p`; otherwise a lower bound L ≥ 0 such that the test also fails with the human
