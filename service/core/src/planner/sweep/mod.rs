@@ -85,7 +85,7 @@ mod depth_first;
 mod fine_proof;
 
 use bins::*;
-use depth_first::{FINE_RESOLUTION, Grid, Tier};
+use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -345,25 +345,10 @@ impl<'a> Sweep<'a> {
         let lv = self.prologue(deviation, &mut work).ok()?;
         self.preferred.clear();
         self.preferred.extend((0..=lv.n).map(|i| guidance.at(lv.s(i))));
-        let margin = self.prepared().safety_margin();
-        let wide = self.prepared().options().wide_clearance.max(margin);
-        self.reset_bounds(&lv);
-        let mut found = None;
-        let mut out_of_time = false;
-        for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
-            match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, &mut work) {
-                Ok(()) => {
-                    let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
-                    work.min_clearance = robot.min(work.human_clearance);
-                    found = Some(self.plan(deviation, &lv));
-                    break;
-                }
-                Err(end) if end.reason == NoPlanReason::TimeBudget => {
-                    out_of_time = true;
-                    break;
-                }
-                Err(_) => {}
-            }
+        let (mut found, mut out_of_time) = (None, false);
+        match self.refined_plan(deviation, &lv, search, &mut work) {
+            Ok(plan) => found = Some(plan),
+            Err(end) => out_of_time = end.reason == NoPlanReason::TimeBudget,
         }
         // Exact checks where the masks cannot decide: on the bin centres, then (where they
         // hold no plan) on the band's finer lattice, within `exact_checks` in all.
@@ -386,6 +371,37 @@ impl<'a> Sweep<'a> {
         self.preferred.clear();
         let plan = found?;
         Some(self.result(PlanOutcome::Found(plan), &work, timing))
+    }
+
+    /// The query-time refinement: the inner lattice depth first, steps certified by the
+    /// masks or the query-time bounds at the margin, then at 0. Ok: the plan (its certified
+    /// clearance in `work`). Err: the deepest level reached, and why it ended (the time
+    /// budget ends it at once).
+    fn refined_plan(
+        &mut self,
+        deviation: &Deviation,
+        lv: &Levels,
+        search: &Search,
+        work: &mut Work,
+    ) -> Result<Plan, DeadEnd> {
+        let margin = self.prepared().safety_margin();
+        let wide = self.prepared().options().wide_clearance.max(margin);
+        self.reset_bounds(lv);
+        let mut deepest = 0;
+        for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
+            match self.depth_first(deviation, lv, Tier::Bound { plane, tau: threshold }, search, work) {
+                Ok(()) => {
+                    let robot = self.certified_clearance(lv, threshold, margin, wide, true);
+                    work.min_clearance = robot.min(work.human_clearance);
+                    return Ok(self.plan(deviation, lv));
+                }
+                Err(end) if end.reason == NoPlanReason::TimeBudget => {
+                    return Err(DeadEnd { deepest: deepest.max(end.deepest), reason: end.reason });
+                }
+                Err(end) => deepest = deepest.max(end.deepest),
+            }
+        }
+        Err(DeadEnd { deepest, reason: NoPlanReason::Undecided })
     }
 
     /// The answer of one solve, with what it cost.
@@ -481,20 +497,15 @@ impl<'a> Sweep<'a> {
         }
 
         // Query-time bounds at the exact human positions, depth first (`depth_first`).
-        self.reset_bounds(&lv);
-        for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
-            match self.depth_first(deviation, &lv, Tier::Bound { plane, tau: threshold }, search, work) {
-                Ok(()) => {
-                    let robot = self.certified_clearance(&lv, threshold, margin, wide, true);
-                    work.min_clearance = robot.min(work.human_clearance);
-                    self.counters.refined += 1;
-                    return PlanOutcome::Found(self.plan(deviation, &lv));
-                }
-                Err(end) if end.reason == NoPlanReason::TimeBudget => {
-                    return PlanOutcome::NoPlan { reason: end.reason };
-                }
-                Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
+        match self.refined_plan(deviation, &lv, search, work) {
+            Ok(plan) => {
+                self.counters.refined += 1;
+                return PlanOutcome::Found(plan);
             }
+            Err(end) if end.reason == NoPlanReason::TimeBudget => {
+                return PlanOutcome::NoPlan { reason: end.reason };
+            }
+            Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
         }
         // The query-time proof, then the band.
         if let Some(proof) = self.refined_proof(deviation, k, Proof::Refined, search, reach_s, work) {
