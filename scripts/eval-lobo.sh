@@ -5,7 +5,10 @@
 # `tandem eval` (plain RRT, guided RRT, sweep; 5 seeds, 100 ms budget) on it.
 # Needs the data of scripts/train-default-model.sh (WORK_DIR/data).
 # Usage: scripts/eval-lobo.sh [WORK_DIR] [OUT_DIR]   (defaults target/default-model, target/lobo)
-# EPOCHS (default 6) bounds each fold's training; N (default 150) deviations per test floor.
+# EPOCHS (default 6) bounds each fold's training; N (default 150) deviations per test floor;
+# MODELS (default OUT_DIR) holds the folds' models (trained there when missing); EVAL_ARGS go
+# to every `tandem eval` (e.g. EVAL_ARGS=--no-project MODELS=target/lobo scripts/eval-lobo.sh
+# target/default-model target/lobo-noproj: the same folds without the projection).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-target/default-model}
@@ -24,12 +27,14 @@ declare -A floors=(
 )
 for building in ${BUILDINGS:-intel aces gdc willow}; do
   read -r -a test_maps <<< "${floors[$building]}"
-  model="$out/$building/model"
+  model="${MODELS:-$out}/$building/model"
   if [ ! -f "$model/model.json" ]; then
     $bin train --data "$work/data" --exclude-maps "${test_maps[@]}" --val-maps "${val[@]}" --out "$model" \
       --arch cspace --epochs "$epochs" --patience 2 --batch 64 --seed 1
   fi
   per_floor=$(( n / ${#test_maps[@]} ))
-  $bin eval --model "$model" --test-maps "${test_maps[@]}" --n "$per_floor" --seeds 5 --budget-ms 100 \
+  mkdir -p "$out/$building"
+  # shellcheck disable=SC2086 # EVAL_ARGS is a list of flags
+  $bin eval --model "$model" --test-maps "${test_maps[@]}" --n "$per_floor" --seeds 5 --budget-ms 100 ${EVAL_ARGS:-} \
     --out "$out/$building/results.json" --plot "$out/$building/fig2.png" 2>&1 | tee "$out/$building/eval.log"
 done

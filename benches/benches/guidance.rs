@@ -1,6 +1,7 @@
 //! GuidanceNet at the planner's seam, with the shipped model on a real map: its inputs (the
 //! prepared map's step masks, or the paper's egocentric image), one batch-1 prediction
-//! (inputs included, as the guided planner pays it), and guided vs plain RRT on the same
+//! (inputs included, as the guided planner pays it), its projection onto the prepared map's
+//! free orientations, and guided vs plain RRT on the same
 //! feasible 6 m deviations. The map's preparation time and memory are printed first.
 //!
 //! `cargo bench -p tandem-benches --bench guidance` (uses `../shared/maps/intel_lab/intel.yaml`,
@@ -16,6 +17,7 @@ use tandem::guidance::{NetPredictor, load_model, local_image, step_masks};
 use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use tandem_core::planner::projection::project;
 use tandem_core::planner::{Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, RrtOptions, Search};
 use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
@@ -63,6 +65,14 @@ fn benches(c: &mut Criterion) {
         b.iter(|| {
             i = (i + 1) % deviations.len();
             black_box(predictor.predict_thetas(&deviations[i]).expect("prediction"))
+        })
+    });
+    let predictions: Vec<Vec<f64>> =
+        deviations.iter().map(|d| predictor.predict_thetas(d).expect("prediction")).collect();
+    c.bench_function("projection_l6", |b| {
+        b.iter(|| {
+            i = (i + 1) % deviations.len();
+            black_box(project(&prepared, &deviations[i], &predictions[i]))
         })
     });
     let mut group = c.benchmark_group("plan_l6");

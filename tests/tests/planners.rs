@@ -309,6 +309,37 @@ fn guided_plans_with_the_shipped_guidancenet_are_valid() {
     }
 }
 
+/// The shipped GuidanceNet's prediction projected onto the prepared map: the sequence alone
+/// (no search iteration) is a valid plan at least as often as the raw one — on the built-in
+/// floor plan clearly more often — and every such plan passes the reference checker.
+#[test]
+fn projecting_the_prediction_makes_the_sequence_alone_valid_more_often() {
+    use tandem::guidance::{NetPredictor, default_model};
+    use tandem_core::planner::projection::Projected;
+    use tandem_core::planner::{EXACT_MARGIN, Guided, GuidedOptions};
+    let model = default_model().unwrap();
+    let map = tandem_core::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let exact = checker.with_safety_margin(EXACT_MARGIN).unwrap();
+    let prepared = tandem_core::prepared::PreparedMap::new(&checker, Default::default());
+    let net = NetPredictor { model: &model, map: &map, prepared: Some(&prepared) };
+    let projected = Projected { predictor: &net, prepared: &prepared };
+    let alone = GuidedOptions { follow: false, ..GuidedOptions::default() };
+    let cases = sample_cases(&map, &checker, 60, 11, &SamplingOptions::default()).unwrap();
+    let (mut raw_valid, mut projected_valid) = (0, 0);
+    for (i, case) in cases.iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let valid = |p: &dyn Predictor, what: &str| {
+            let result = Guided::new(&exact, Some(p), alone).solve(&dev, &Search { max_iterations: 0, ..search(0) });
+            assert_valid(&map, &dev, &result.outcome, &format!("case {i}, {what} sequence"));
+            usize::from(result.plan().is_some())
+        };
+        raw_valid += valid(&net, "raw");
+        projected_valid += valid(&projected, "projected");
+    }
+    assert!(projected_valid > raw_valid, "projected {projected_valid}, raw {raw_valid} of {}", cases.len());
+}
+
 /// Without a model the guided planner still answers, by plain RRT, and says so.
 #[test]
 fn guided_without_a_model_falls_back_to_plain_rrt_and_says_so() {

@@ -15,9 +15,10 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
+use tandem_core::planner::projection::Projected;
 use tandem_core::planner::{
-    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, Search, Sweep,
-    SweepOptions,
+    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Predictor, Rrt, Search,
+    Sweep, SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
@@ -72,9 +73,14 @@ pub struct EvalArgs {
     /// map may spend before the tree grows.
     #[arg(long, default_value_t = GuidedOptions::default().follow_checks)]
     follow_checks: u64,
-    /// Guided RRT as in the paper: no following on the prepared map, the tree alone.
+    /// Guided RRT as in the paper: the prediction as the network gives it, no following on
+    /// the prepared map, the tree alone.
     #[arg(long)]
     no_follow: bool,
+    /// Guided RRT without projecting the prediction onto the prepared map (it still follows
+    /// it there, unless --no-follow).
+    #[arg(long)]
+    no_project: bool,
     /// Parallel runs; 1 (the default) keeps timings clean.
     #[arg(long, default_value_t = 1)]
     jobs: usize,
@@ -85,8 +91,10 @@ struct MapOutcome {
     label: String,
     cases: usize,
     feasible: usize,
-    /// Of those, the deviations whose predicted sequence alone is a valid plan.
+    /// Of those, the deviations whose predicted sequence alone is a valid plan, as the
+    /// network gives it and projected onto the prepared map.
     sequence_valid: usize,
+    projected_valid: usize,
     undecided: usize,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
@@ -122,6 +130,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         guided_share: args.guided_share,
         sigma: args.sigma,
         follow: !args.no_follow,
+        project: !(args.no_follow || args.no_project),
         follow_checks: args.follow_checks,
         ..GuidedOptions::default()
     };
@@ -178,6 +187,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             cases: cases.len(),
             feasible: 0,
             sequence_valid: 0,
+            projected_valid: 0,
             undecided: 0,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -188,6 +198,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             if let Some(p) = c.prediction {
                 outcome.feasible += 1;
                 outcome.sequence_valid += usize::from(c.sequence_valid);
+                outcome.projected_valid += usize::from(c.projected_valid);
                 outcome.predictions.push(p);
             }
             outcome.runs.extend(c.runs);
@@ -234,6 +245,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 feasible: o.feasible,
                 undecided: o.undecided,
                 sequence_valid: o.sequence_valid,
+                sequence_projected_valid: o.projected_valid,
                 angular_error: AngularError::of(&o.predictions),
                 angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&o.predictions)),
                 comparisons: compare(&o.runs, args.budget_ms),
@@ -243,10 +255,11 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     };
     write_json(&results, Some(&args.out))?;
     let maps: Vec<String> = test_maps.iter().map(|m| short_name(&m.label())).collect();
-    let guided_is = if guided.follow {
-        "guided: the predicted sequence, the prepared lattice around it, then the tree"
-    } else {
-        "guided: the paper's RRT"
+    let guided_is = match (guided.project, guided.follow) {
+        (true, true) => "guided: the prediction projected on the prepared map, the lattice around it, then the tree",
+        (false, true) => "guided: the predicted sequence, the prepared lattice around it, then the tree",
+        (true, false) => "guided: the prediction projected on the prepared map, then the tree",
+        (false, false) => "guided: the paper's RRT",
     };
     let subtitle = format!(
         "test: {} — {} deviations, {} seeds, budget {} ms; {guided_is}",
@@ -302,6 +315,8 @@ struct MapResults<'a> {
     undecided: usize,
     /// Deviations with a plan whose predicted sequence alone is valid.
     sequence_valid: usize,
+    /// The same for the prediction projected onto the prepared map.
+    sequence_projected_valid: usize,
     angular_error: Option<AngularError>,
     angular_error_of_theta0_throughout: Option<AngularError>,
     comparisons: Vec<Comparison>,
@@ -316,6 +331,8 @@ struct CaseOutcome {
     /// The predicted sequence alone (turn-clamped) is valid: it passes the motion checks of
     /// the exact model (SPEC §6, the 1 mm checker).
     sequence_valid: bool,
+    /// The same for the prediction projected onto the prepared map.
+    projected_valid: bool,
     undecided: bool,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
@@ -339,6 +356,7 @@ impl<'a> Contenders<'a> {
         let empty = CaseOutcome {
             prediction: None,
             sequence_valid: false,
+            projected_valid: false,
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -357,15 +375,20 @@ impl<'a> Contenders<'a> {
         let prediction = self.predictor.predict_thetas(&deviation).unwrap_or_default();
         let length = deviation.path().length().round() as u32;
         let planned = first.plan().is_some() || lattice.plan().is_some();
-        // The sequence alone: the tree's first try, with no search iteration allowed.
+        // The sequence alone: the tree's first try, with no search iteration allowed, as the
+        // network gives it and as the guided planner projects it.
         let sequence_only = GuidedOptions { follow: false, ..self.guided };
-        let sequence_valid = Guided::new(self.exact, Some(self.predictor), sequence_only)
-            .solve(&deviation, &Search { max_iterations: 0, ..search() })
-            .plan()
-            .is_some();
+        let alone = |p: &dyn Predictor| {
+            Guided::new(self.exact, Some(p), sequence_only)
+                .solve(&deviation, &Search { max_iterations: 0, ..search() })
+                .plan()
+                .is_some()
+        };
+        let projected = Projected { predictor: self.predictor, prepared: self.prepared };
         let mut out = CaseOutcome {
             prediction: Some((prediction, label)),
-            sequence_valid,
+            sequence_valid: alone(self.predictor),
+            projected_valid: alone(&projected),
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -472,11 +495,14 @@ fn print_map(o: &MapOutcome, budget_ms: f64) {
         o.cases - o.feasible - o.undecided,
         o.undecided
     );
+    let share = |n: usize| 100.0 * n as f64 / o.feasible.max(1) as f64;
     eprintln!(
-        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %)",
+        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %; projected onto the prepared map: {}, {:.0} %)",
         o.sequence_valid,
         o.feasible,
-        100.0 * o.sequence_valid as f64 / o.feasible.max(1) as f64
+        share(o.sequence_valid),
+        o.projected_valid,
+        share(o.projected_valid)
     );
     if let Some(e) = AngularError::of(&o.predictions) {
         let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);

@@ -4,14 +4,18 @@
 //! a wrong one only costs time — every edge is still checked, so plans stay valid.
 //!
 //! With a prepared map ([`Guided::with_prepared`]), where the predicted sequence itself is
-//! not free, the prediction is followed on the sweep's inner lattice ([`Sweep::follow`]):
-//! step by step, certified by the map's orientation masks (microseconds where they decide),
-//! and where a stretch of it is blocked, the nearest certified detour, searched depth first
-//! around the prediction — with a bounded number of exact checks where the masks cannot
-//! decide. Only when that finds nothing does the tree grow. A right prediction is answered
-//! at the cost of its motion checks, a nearly right one at the masks' cost, and a wrong one
-//! costs the lattice search around it before plain RRT's work.
+//! not free, it is projected onto the map's free orientations ([`super::projection`]: each
+//! θ̂ moved as little as the cell masks require, no search) and tried again; where that is
+//! not free either, the prediction is followed on the sweep's inner lattice
+//! ([`Sweep::follow`]): step by step, certified by the map's orientation masks
+//! (microseconds where they decide), and where a stretch of it is blocked, the nearest
+//! certified detour, searched depth first around the prediction — with a bounded number of
+//! exact checks where the masks cannot decide. Only when that finds nothing does the tree
+//! grow. A right prediction is answered at the cost of its motion checks, a nearly right one
+//! at the projection's or the masks' cost, and a wrong one costs the lattice search around
+//! it before plain RRT's work.
 
+use super::projection;
 use super::rrt::{Rrt, RrtOptions, Sampler, UniformSampler};
 use super::sweep::{Sweep, SweepError, SweepOptions};
 use super::{FallbackReason, PlanOutcome, PlanResult, Search, Timing, elapsed_ms};
@@ -39,6 +43,9 @@ pub struct GuidedOptions {
     pub follow: bool,
     /// Most exact motion checks that following may spend where the masks cannot decide.
     pub follow_checks: u64,
+    /// Project the prediction onto the prepared map's free orientations before using it
+    /// ([`super::projection`]; when the planner has a prepared map).
+    pub project: bool,
 }
 
 impl Default for GuidedOptions {
@@ -53,6 +60,7 @@ impl Default for GuidedOptions {
             rrt: RrtOptions::default(),
             follow: true,
             follow_checks: SweepOptions::default().max_band_checks,
+            project: true,
         }
     }
 }
@@ -152,6 +160,8 @@ pub struct Guided<'a> {
     options: GuidedOptions,
     /// The lattice the prediction is followed on first (boxed: it holds its level buffers).
     sweep: Option<Box<Sweep<'a>>>,
+    /// The map the prediction is projected on.
+    prepared: Option<&'a PreparedMap>,
 }
 
 impl std::fmt::Debug for dyn Predictor + '_ {
@@ -163,11 +173,12 @@ impl std::fmt::Debug for dyn Predictor + '_ {
 impl<'a> Guided<'a> {
     /// A guided planner on `checker` that asks `predictor` (none: always plain RRT).
     pub fn new(checker: &'a CollisionChecker, predictor: Option<&'a dyn Predictor>, options: GuidedOptions) -> Self {
-        Self { rrt: Rrt::new(checker, options.rrt), predictor, options, sweep: None }
+        Self { rrt: Rrt::new(checker, options.rrt), predictor, options, sweep: None, prepared: None }
     }
 
-    /// A guided planner that follows the prediction on `prepared`'s lattice before it grows
-    /// the tree (unless `options.follow` is off).
+    /// A guided planner that projects the prediction onto `prepared`'s free orientations and
+    /// follows it on `prepared`'s lattice before it grows the tree (unless `options.project`
+    /// and `options.follow` are off).
     ///
     /// # Errors
     /// [`SweepError`] when `prepared` is not a preparation of `checker`'s map and footprint.
@@ -178,38 +189,40 @@ impl<'a> Guided<'a> {
         options: GuidedOptions,
     ) -> Result<Self, SweepError> {
         let sweep = Sweep::new(checker, prepared, SweepOptions::default())?;
-        Ok(Self { sweep: Some(Box::new(sweep)), ..Self::new(checker, predictor, options) })
+        Ok(Self { sweep: Some(Box::new(sweep)), prepared: Some(prepared), ..Self::new(checker, predictor, options) })
     }
 
     /// Guided RRT on one deviation; its time includes the inference (SPEC §7).
     pub fn solve(&mut self, deviation: &Deviation, search: &Search) -> PlanResult {
         let started = Instant::now();
         match self.guidance(deviation) {
-            Ok(guidance) => {
+            Ok(mut guidance) => {
                 let timing = Timing { started, inference_ms: Some(elapsed_ms(started)), planner: Planner::Guided };
-                let uniform =
-                    UniformSampler { length: deviation.path().length(), goal_bias: self.options.rrt.goal_bias };
-                let mut sampler = GuidedSampler {
-                    guidance: &guidance,
-                    uniform,
-                    share: self.options.guided_share,
-                    sigma: self.options.sigma,
-                };
-                let mut guess = guidance.waypoints();
-                if let Some(sweep) = self.sweep.as_mut().filter(|_| self.options.follow) {
-                    // The sequence itself first (a few motion checks where it is free), then
-                    // the lattice around it, then the tree (without trying it again).
-                    let sequence_only = Search { max_iterations: 0, ..*search };
-                    let first = self.rrt.search(deviation, &sequence_only, &mut sampler, &guess, timing);
-                    if !matches!(first.outcome, PlanOutcome::NoPlan { .. }) {
-                        return first;
+                let prepared = self.prepared.filter(|_| self.options.follow || self.options.project);
+                if let Some(prepared) = prepared {
+                    // The sequence as predicted first (a few motion checks where it is free),
+                    // then projected onto the map's free orientations where that moves it.
+                    if let Some(found) = self.try_sequence(deviation, &guidance, search, timing) {
+                        return found;
                     }
-                    if let Some(result) = sweep.follow(deviation, &guidance, self.options.follow_checks, search, timing)
-                    {
-                        return result;
+                    if self.options.project {
+                        let projected = projection::project(prepared, deviation, &guidance.theta);
+                        if projected != guidance.theta {
+                            guidance.theta = projected;
+                            if let Some(found) = self.try_sequence(deviation, &guidance, search, timing) {
+                                return found;
+                            }
+                        }
                     }
-                    guess.clear();
                 }
+                // Then the lattice around it, then the tree (without trying the sequence again).
+                if let Some(sweep) = self.sweep.as_mut().filter(|_| self.options.follow)
+                    && let Some(result) = sweep.follow(deviation, &guidance, self.options.follow_checks, search, timing)
+                {
+                    return result;
+                }
+                let guess = if prepared.is_some() { Vec::new() } else { guidance.waypoints() };
+                let mut sampler = self.sampler(deviation, &guidance);
                 self.rrt.search(deviation, search, &mut sampler, &guess, timing)
             }
             Err(why) => {
@@ -222,6 +235,31 @@ impl<'a> Guided<'a> {
                 result
             }
         }
+    }
+
+    /// The guided sampler around `guidance`.
+    fn sampler<'g>(&self, deviation: &Deviation, guidance: &'g Guidance) -> GuidedSampler<'g> {
+        GuidedSampler {
+            guidance,
+            uniform: UniformSampler { length: deviation.path().length(), goal_bias: self.options.rrt.goal_bias },
+            share: self.options.guided_share,
+            sigma: self.options.sigma,
+        }
+    }
+
+    /// The sequence `guidance` itself as a plan, if its edges are legal and free (the tree's
+    /// first try, with no search iteration).
+    fn try_sequence(
+        &mut self,
+        deviation: &Deviation,
+        guidance: &Guidance,
+        search: &Search,
+        timing: Timing,
+    ) -> Option<PlanResult> {
+        let sequence_only = Search { max_iterations: 0, ..*search };
+        let mut sampler = self.sampler(deviation, guidance);
+        let first = self.rrt.search(deviation, &sequence_only, &mut sampler, &guidance.waypoints(), timing);
+        (!matches!(first.outcome, PlanOutcome::NoPlan { .. })).then_some(first)
     }
 
     fn guidance(&self, deviation: &Deviation) -> Result<Guidance, FallbackReason> {

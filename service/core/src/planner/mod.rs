@@ -8,6 +8,7 @@
 
 pub mod guided;
 pub mod lattice;
+pub mod projection;
 pub mod rrt;
 pub mod sweep;
 
