@@ -511,6 +511,11 @@ impl PreparedMap {
         (floor_to_i64((p.x - self.origin.x) / self.res), floor_to_i64((p.y - self.origin.y) / self.res))
     }
 
+    /// `p` in padded-grid units: cell (ix, iy) spans [ix, ix + 1) × [iy, iy + 1).
+    pub fn grid_coords(&self, p: Point2<f64>) -> (f64, f64) {
+        ((p.x - self.origin.x) / self.res, (p.y - self.origin.y) / self.res)
+    }
+
     /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it.
     /// Outside the grid: empty masks, human blocked.
     pub fn masks(&self, ix: i64, iy: i64) -> (&CellMasks, bool) {

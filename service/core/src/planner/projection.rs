@@ -104,25 +104,48 @@ struct EdgeCell<'a> {
     leave: f64,
 }
 
-/// The distinct cells the human crosses from `a` to `b` (sampled every half cell, so that a
-/// cell is rarely missed; the exact check afterwards decides).
+/// The cells the human crosses from `a` to `b`, in order, each with the exact fractions of
+/// the edge at which the human enters and leaves it (a grid traversal, Amanatides & Woo).
 fn edge_cells(prepared: &PreparedMap, a: Point2<f64>, b: Point2<f64>) -> Vec<EdgeCell<'_>> {
-    let samples = (2.0 * (b - a).norm() / prepared.resolution()).ceil().clamp(1.0, 1e4) as usize;
-    let half = 0.5 / samples as f64;
-    let mut cells: Vec<((i64, i64), f64, f64)> = Vec::with_capacity(samples / 2 + 2);
-    for j in 0..=samples {
-        let f = j as f64 / samples as f64;
-        let cell = prepared.cell_of(a + (b - a) * f);
-        let leave = (f + half).min(1.0);
-        match cells.last_mut() {
-            Some((last, _, until)) if *last == cell => *until = leave,
-            _ => cells.push((cell, (f - half).max(0.0), leave)),
+    let ((ax, ay), (bx, by)) = (prepared.grid_coords(a), prepared.grid_coords(b));
+    let (mut ix, mut iy) = (floor_to_i64(ax), floor_to_i64(ay));
+    let (end_x, end_y) = (floor_to_i64(bx), floor_to_i64(by));
+    // Per axis: the step, the fraction at which the next grid line is crossed, and the
+    // fraction between two lines (∞ along an axis the edge does not move on).
+    let axis = |from: f64, to: f64, cell: i64| {
+        let d = to - from;
+        if d > 0.0 {
+            (1, ((cell + 1) as f64 - from) / d, 1.0 / d)
+        } else if d < 0.0 {
+            (-1, (cell as f64 - from) / d, -1.0 / d)
+        } else {
+            (0, f64::INFINITY, f64::INFINITY)
+        }
+    };
+    let (step_x, mut next_x, delta_x) = axis(ax, bx, ix);
+    let (step_y, mut next_y, delta_y) = axis(ay, by, iy);
+    let limit = ((end_x - ix).abs() + (end_y - iy).abs() + 1).clamp(1, 100_000) as usize;
+    let mut cells = Vec::with_capacity(limit);
+    let mut enter = 0.0;
+    for _ in 0..limit {
+        let leave = next_x.min(next_y).min(1.0);
+        cells.push(EdgeCell { masks: prepared.masks(ix, iy).0, enter, leave });
+        if leave >= 1.0 || (ix, iy) == (end_x, end_y) {
+            break;
+        }
+        enter = leave;
+        if next_x <= next_y {
+            ix += step_x;
+            next_x += delta_x;
+        } else {
+            iy += step_y;
+            next_y += delta_y;
         }
     }
+    if let Some(last) = cells.last_mut() {
+        last.leave = 1.0;
+    }
     cells
-        .into_iter()
-        .map(|((ix, iy), enter, leave)| EdgeCell { masks: prepared.masks(ix, iy).0, enter, leave })
-        .collect()
 }
 
 /// Orientations at the edge's end within `reach` of `from`, nearest `target` first, one bin
@@ -207,6 +230,27 @@ mod tests {
         assert_eq!(projected[0], 0.0);
         assert!(!sequence_free(&checker, &deviation, &wrong));
         assert!(sequence_free(&checker, &deviation, &projected), "{projected:?}");
+    }
+
+    #[test]
+    fn an_edge_crosses_each_cell_once_in_order_with_its_exact_fractions() {
+        let (checker, _) = corridor();
+        let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+        let (a, b) = (Point2::new(3.01, 1.22), Point2::new(3.93, 1.61));
+        let cells = edge_cells(&prepared, a, b);
+        let (ga, gb) = (prepared.grid_coords(a), prepared.grid_coords(b));
+        let crossings = (gb.0.floor() - ga.0.floor()).abs() + (gb.1.floor() - ga.1.floor()).abs();
+        assert_eq!(cells.len(), crossings as usize + 1);
+        assert_eq!((cells[0].enter, cells[cells.len() - 1].leave), (0.0, 1.0));
+        for w in cells.windows(2) {
+            assert!(w[0].enter < w[0].leave && w[0].leave == w[1].enter, "{:?}", (w[0].enter, w[0].leave));
+        }
+        // The midpoint of each cell's stretch lies in that cell.
+        for c in &cells {
+            let q = a + (b - a) * (0.5 * (c.enter + c.leave));
+            let (ix, iy) = prepared.cell_of(q);
+            assert!(std::ptr::eq(c.masks, prepared.masks(ix, iy).0));
+        }
     }
 
     #[test]
