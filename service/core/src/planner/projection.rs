@@ -6,7 +6,7 @@
 //! sequence invalid, although the free orientations along the path are already known from
 //! the preparation. On the leave-one-building-out folds the projection raises the share of
 //! sequences that are valid as they stand from 41–80 % to 76–92 % (`tandem eval`, `sequence
-//! alone`, raw and projected); it costs 38 µs on a 6 m deviation (`cargo bench --bench
+//! alone`, raw and projected); it costs 30–40 µs on a 6 m deviation (`cargo bench --bench
 //! guidance`, `projection_l6`), which is why the guided planner runs it only where the raw
 //! sequence is blocked.
 //!
@@ -16,8 +16,8 @@
 //! margin plane is tried first, then the free one; among the first fits, one that leaves a
 //! free orientation in reach at the next vertex is preferred (a dead end is what a greedy
 //! pass would otherwise walk into). Where nothing fits, the nearest free orientation at the
-//! vertex, else θ̂_k turn-clamped. The cells are sampled every half cell, so that the result
-//! is a heuristic: its edges are checked exactly by whoever uses it, as the raw
+//! vertex, else θ̂_k turn-clamped. A heuristic all the same (the masks are read at cell
+//! and bin resolution): its edges are checked exactly by whoever uses it, as the raw
 //! prediction's are.
 
 use super::Predictor;
