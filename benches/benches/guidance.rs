@@ -1,8 +1,8 @@
 //! GuidanceNet at the planner's seam, with the shipped model on a real map: its inputs (the
 //! prepared map's step masks, or the paper's egocentric image), one batch-1 prediction
 //! (inputs included, as the guided planner pays it), its projection onto the prepared map's
-//! free orientations, and guided vs plain RRT on the same
-//! feasible 6 m deviations. The map's preparation time and memory are printed first.
+//! free orientations, and guided vs plain RRT on the same feasible 6 m deviations. The map's
+//! preparation time and memory are printed first.
 //!
 //! `cargo bench -p tandem-benches --bench guidance` (uses `../shared/maps/intel_lab/intel.yaml`,
 //! or `TANDEM_BENCH_MAP`; the built-in floor plan when neither exists; the model in the
