@@ -160,7 +160,8 @@ pub struct Guided<'a> {
     options: GuidedOptions,
     /// The lattice the prediction is followed on first (boxed: it holds its level buffers).
     sweep: Option<Box<Sweep<'a>>>,
-    /// The map the prediction is projected on.
+    /// The map the prediction is projected on: `sweep`'s, held for `'a` so that it stays
+    /// readable while the planner searches (`Sweep::prepared` borrows the sweep).
     prepared: Option<&'a PreparedMap>,
 }
 

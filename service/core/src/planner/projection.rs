@@ -21,6 +21,7 @@
 //! prediction's are.
 
 use super::Predictor;
+use super::sweep::bins::has;
 use crate::deviation::Deviation;
 use crate::map::floor_to_i64;
 use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellMasks, PreparedMap};
@@ -169,23 +170,19 @@ fn edge_free(cells: &[EdgeCell], from: f64, to: f64, plane: usize) -> bool {
     cells.iter().rev().all(|c| {
         let (a, b) = (floor_to_i64(start + d * c.enter), floor_to_i64(start + d * c.leave));
         let mask = c.masks.inner(plane);
-        (a.min(b)..=a.max(b)).all(|b| bit(mask, b.rem_euclid(BINS as i64) as usize))
+        (a.min(b)..=a.max(b)).all(|b| has(*mask, b.rem_euclid(BINS as i64) as usize))
     })
 }
 
 /// Whether any bin that θ ∈ [lo, hi] passes is set.
 fn any_set(mask: &BinMask, lo: f64, hi: f64) -> bool {
     let (a, b) = (floor_to_i64((lo + PI) / BIN_WIDTH), floor_to_i64((hi + PI) / BIN_WIDTH));
-    (a..=b.min(a + BINS as i64 - 1)).any(|b| bit(mask, b.rem_euclid(BINS as i64) as usize))
+    (a..=b.min(a + BINS as i64 - 1)).any(|b| has(*mask, b.rem_euclid(BINS as i64) as usize))
 }
 
 /// Whether the bin holding θ is set.
 fn bit_at(mask: &BinMask, theta: f64) -> bool {
-    bit(mask, floor_to_i64((theta + PI) / BIN_WIDTH).rem_euclid(BINS as i64) as usize)
-}
-
-fn bit(mask: &BinMask, b: usize) -> bool {
-    (mask[b / 64] >> (b % 64)) & 1 == 1
+    has(*mask, floor_to_i64((theta + PI) / BIN_WIDTH).rem_euclid(BINS as i64) as usize)
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@ pub(super) fn set(mut m: BinMask, b: usize) -> BinMask {
     m[(b / 64) & 3] |= 1 << (b % 64);
     m
 }
-pub(super) fn has(m: BinMask, b: usize) -> bool {
+pub(crate) fn has(m: BinMask, b: usize) -> bool {
     m[(b / 64) & 3] >> (b % 64) & 1 == 1
 }
 pub(super) fn and(a: BinMask, b: BinMask) -> BinMask {

@@ -80,7 +80,7 @@ use std::sync::Arc;
 use std::time::Instant;
 use tandem_types::Planner;
 
-mod bins;
+pub(crate) mod bins;
 mod depth_first;
 mod fine_proof;
 
