@@ -141,6 +141,27 @@ impl HumanPath {
         self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
     }
 
+    /// p_h(s) for each of `arc_lengths`, in one pass over the vertices where they do not
+    /// decrease (the sweep asks for ~200 levels a solve, and a binary search each was a
+    /// twentieth of a certified solve, `perf`); the same values as [`Self::point_at`].
+    pub fn points_at(&self, arc_lengths: impl IntoIterator<Item = f64>) -> impl Iterator<Item = Point2<f64>> {
+        let last = self.points.len() - 1;
+        let mut i = 1;
+        arc_lengths.into_iter().map(move |s| {
+            let s = s.clamp(0.0, self.length());
+            if self.cumulative[i - 1] >= s && i > 1 {
+                return self.point_at(s); // a decrease: not the one-pass order
+            }
+            // Every vertex before i is below s, as point_at's partition point requires.
+            while i < last && self.cumulative[i] < s {
+                i += 1;
+            }
+            let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
+            let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
+            self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
+        })
+    }
+
     /// p_h(0), the human's position when the deviation begins.
     pub fn start(&self) -> Point2<f64> {
         self.points[0]
@@ -216,6 +237,26 @@ mod tests {
         assert_eq!(p.point_at(5.0), Point2::new(3.0, 2.0));
         assert_eq!(p.point_at(99.0), Point2::new(3.0, 4.0));
         assert_eq!(p.point_at(0.0), Point2::new(0.0, 0.0));
+    }
+
+    #[test]
+    fn points_at_agrees_with_point_at_in_any_order() {
+        // A repeated vertex (a zero-length piece) and arc lengths on, between and beyond them.
+        let p = HumanPath::new(vec![
+            Point2::new(0.0, 0.0),
+            Point2::new(3.0, 0.0),
+            Point2::new(3.0, 0.0),
+            Point2::new(3.0, 4.0),
+            Point2::new(-1.0, 4.0),
+        ])
+        .unwrap();
+        let increasing = [-1.0, 0.0, 0.0, 1.5, 3.0, 3.0, 5.0, 7.0, 7.0 + 1e-12, 9.5, 11.0, 40.0];
+        let shuffled = [5.0, 0.0, 11.0, 3.0, 9.5, -1.0, 7.0];
+        for order in [&increasing[..], &shuffled[..]] {
+            let along: Vec<_> = p.points_at(order.iter().copied()).collect();
+            let one_by_one: Vec<_> = order.iter().map(|&s| p.point_at(s)).collect();
+            assert_eq!(along, one_by_one, "{order:?}");
+        }
     }
 
     #[test]

@@ -55,22 +55,29 @@ pub(super) struct DeadEnd {
 /// Search effort: expansions between two deadline checks.
 const DEADLINE_EVERY: u64 = 16;
 
-/// A lattice of orientations `r` times finer than the bins, and where θ0 lies on it.
+/// A lattice of orientations `r` times finer than the bins, and where θ0 lies on it. `r` is a
+/// power of two, so that the search's wrap-arounds and bin lookups are masks and shifts (the
+/// integer divisions per candidate step were a fifth of the search's own time, `perf`).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Grid {
     /// Lattice steps per bin.
     pub r: usize,
+    /// log2(r).
+    shift: u32,
     /// The lattice cell holding θ0, and θ0's offset from its centre (rad).
     pub f0: usize,
     pub offset: f64,
 }
 
 impl Grid {
+    /// The lattice of `r` steps per bin (rounded down to a power of two, at least 1).
     pub(super) fn new(r: usize, theta0: f64) -> Self {
+        let shift = r.max(1).ilog2();
+        let r = 1 << shift;
         let step = BIN_WIDTH / r as f64;
         let local = (theta0 + PI).rem_euclid(TAU) / step;
         let f0 = (local.floor().max(0.0) as usize).min(BINS * r - 1);
-        Self { r, f0, offset: (local - f0 as f64 - 0.5) * step }
+        Self { r, shift, f0, offset: (local - f0 as f64 - 0.5) * step }
     }
     fn states(&self) -> usize {
         BINS * self.r
@@ -84,7 +91,7 @@ impl Grid {
     }
     /// The bin of lattice state f.
     fn bin(&self, f: usize) -> usize {
-        f / self.r
+        f >> self.shift
     }
     /// The lattice state whose orientation is nearest θ (any unwrapped angle).
     fn nearest(&self, theta: f64) -> usize {
@@ -92,12 +99,13 @@ impl Grid {
         (local.floor().max(0.0) as usize).min(self.states() - 1)
     }
     fn wrap(&self, f: i64) -> usize {
-        f.rem_euclid(self.states() as i64) as usize
+        // Two's complement: the low bits are the Euclidean remainder of a power of two.
+        (f as usize) & (self.states() - 1)
     }
     /// The signed circular difference b − a in lattice steps.
     pub(super) fn signed(&self, b: usize, a: usize) -> i64 {
         let n = self.states() as i64;
-        (b as i64 - a as i64 + n / 2).rem_euclid(n) - n / 2
+        self.wrap(b as i64 - a as i64 + n / 2) as i64 - n / 2
     }
 }
 
@@ -141,8 +149,7 @@ impl Sweep<'_> {
             self.visited.clear();
             self.visited.resize((n + 1) * words, 0);
             if exact {
-                self.clearance.clear();
-                self.clearance.resize((n + 1) * states, f32::NAN);
+                self.clearance.reset((n + 1) * states);
             }
         }
         let start = State::new(0.0, deviation.theta0());
@@ -156,7 +163,7 @@ impl Sweep<'_> {
         };
         // Level 1's candidates: within the turn bound from θ0, least rotation first (or
         // nearest the prediction first).
-        let reach = (r * lv.m) as i64 + 1;
+        let reach = (grid.r * lv.m) as i64 + 1;
         let aim = self.preferred.get(1).map(|&t| wrap_angle(t - deviation.theta0()));
         let mut first: Vec<(f64, f64, usize)> = (-reach..=reach)
             .map(|j| (j as f64 * grid.step() - grid.offset, j))
@@ -345,11 +352,11 @@ impl Sweep<'_> {
             (start, c0)
         } else {
             let from = State::new(s0, grid.theta(a));
-            let mut ca = self.clearance[i * states + a];
-            if ca.is_nan() {
-                ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
-                self.clearance[i * states + a] = ca;
-            }
+            let ca = self.clearance.get(i * states + a).unwrap_or_else(|| {
+                let ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
+                self.clearance.set(i * states + a, ca);
+                ca
+            });
             if ca < 0.0 {
                 return false;
             }
@@ -357,16 +364,16 @@ impl Sweep<'_> {
         };
         // Quick reject: the destination itself.
         let to_index = (i + 1) * states + b;
-        let cb = self.clearance[to_index];
-        if cb < 0.0 {
-            return false;
-        }
-        if cb.is_nan() && i > 0 {
-            let c = motion.state_clearance(State::new(s1, grid.theta(b))).map_or(-1.0, |c| c as f32);
-            self.clearance[to_index] = c;
-            if c < 0.0 {
-                return false;
+        match self.clearance.get(to_index) {
+            Some(cb) if cb < 0.0 => return false,
+            None if i > 0 => {
+                let c = motion.state_clearance(State::new(s1, grid.theta(b))).map_or(-1.0, |c| c as f32);
+                self.clearance.set(to_index, c);
+                if c < 0.0 {
+                    return false;
+                }
             }
+            _ => {}
         }
         let to = if i == 0 {
             State::new(s1, start.theta - grid.offset + grid.signed(b, grid.f0) as f64 * grid.step())
@@ -375,10 +382,40 @@ impl Sweep<'_> {
         };
         match motion.motion_free(from, ca, to) {
             Some(c) => {
-                self.clearance[to_index] = c as f32;
+                self.clearance.set(to_index, c as f32);
                 true
             }
             None => false,
         }
+    }
+}
+
+/// Per level and lattice state, the state's clearance under the band's checker once checked
+/// (negative: blocked). The values are kept from search to search and only the bits saying
+/// which this search has written are cleared: (n + 1)·states bits instead of as many floats
+/// (790 KB at 6 m on the fine lattice, written at the start of every band search).
+#[derive(Debug, Default)]
+pub(super) struct StateClearances {
+    values: Vec<f32>,
+    known: Vec<u64>,
+}
+
+impl StateClearances {
+    /// Forgets every entry and makes room for `len`.
+    fn reset(&mut self, len: usize) {
+        if self.values.len() < len {
+            self.values.resize(len, 0.0);
+        }
+        self.known.clear();
+        self.known.resize(len.div_ceil(64), 0);
+    }
+
+    fn get(&self, k: usize) -> Option<f32> {
+        (self.known[k / 64] >> (k % 64) & 1 == 1).then(|| self.values[k])
+    }
+
+    fn set(&mut self, k: usize, clearance: f32) {
+        self.known[k / 64] |= 1 << (k % 64);
+        self.values[k] = clearance;
     }
 }

@@ -63,9 +63,11 @@
 //! proof, so the caller searches on when it finds none.
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
-//! --bench core -- sweep`): about half are certified by the masks (~60 µs), a tenth proven by
-//! them, a quarter certified at query time (~0.3 ms), a sixth left to the band (~1.7 ms), and
-//! one undecided (the whole band budget, ~24 ms).
+//! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM): about half are
+//! certified by the masks (42–50 µs, ~225 000 instructions), a tenth proven by them, a
+//! quarter certified at query time (0.17–0.2 ms), a sixth left to the band (0.9–1.1 ms), and
+//! one undecided (the whole band budget, 14–16 ms). `benches/examples/sweep_classes.rs`
+//! solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
@@ -85,7 +87,7 @@ mod depth_first;
 mod fine_proof;
 
 use bins::*;
-use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
+use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, StateClearances, Tier};
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -169,22 +171,21 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
-    /// Per inner segment: its box of cells and where its cells start in `cells`.
+    /// Per inner segment: its box of cells and where its cells start in `entries`.
     boxes: Vec<SegmentBox>,
-    /// The cells of every segment's box, in order, and their masks once read.
-    cells: Vec<(i64, i64)>,
+    /// Where the masks of every segment's box's cells are, in order (a repeated box's are
+    /// not listed again).
     entries: Vec<CellRef>,
     /// Which inner planes of `seg` this solve has read.
     planes_read: [bool; 3],
     /// Depth-first search: states entered per level, the next step to try per level on the
-    /// current path, and (band) each state's clearance under the 1 mm checker (NaN: not
-    /// checked, negative: blocked).
+    /// current path, and (band) each state's clearance under the 1 mm checker.
     visited: Vec<u64>,
     cursor: Vec<usize>,
     /// Per level: the bins from which the end may still be reached ([`Self::goal_side`]);
     /// empty until a depth-first search of this solve needs it.
     goal_side: Vec<BinMask>,
-    clearance: Vec<f32>,
+    clearance: StateClearances,
     /// The orientation lattice `bins` is on.
     grid: Grid,
     /// Depth-first search: deepest level reached.
@@ -273,13 +274,12 @@ impl<'a> Sweep<'a> {
             reach: Vec::new(),
             bins: Vec::new(),
             boxes: Vec::new(),
-            cells: Vec::new(),
             entries: Vec::new(),
             planes_read: [false; 3],
             visited: Vec::new(),
             cursor: Vec::new(),
             goal_side: Vec::new(),
-            clearance: Vec::new(),
+            clearance: StateClearances::default(),
             grid: Grid::new(1, 0.0),
             deepest: 0,
             preferred: Vec::new(),
@@ -478,7 +478,8 @@ impl<'a> Sweep<'a> {
                 self.grid = Grid::new(1, deviation.theta0());
                 // (A plan on the wide plane is wide clear throughout; else the clearance
                 // reads the narrower planes, all read by the passes before this one.)
-                let robot = self.certified_clearance(&lv, threshold, margin, wide, false);
+                let robot =
+                    if plane == 2 { wide } else { self.certified_clearance(&lv, threshold, margin, wide, false) };
                 work.min_clearance = robot.min(work.human_clearance);
                 self.counters.certified += 1;
                 return PlanOutcome::Found(self.plan(deviation, &lv));
@@ -585,13 +586,17 @@ impl<'a> Sweep<'a> {
         PlanOutcome::Found(self.plan(deviation, lv))
     }
 
-    /// Checks the human's disc along every piece of the path exactly, and ANDs each inner
-    /// segment's cell masks. Err: the arc length where the human's disc is blocked.
+    /// Checks the human's disc along every piece of the path exactly, lists each inner
+    /// segment's cells and ANDs their wide plane (the first every solve tries).
+    /// Err: the arc length where the human's disc is blocked.
     ///
-    /// Memory, not arithmetic, is what this costs (a 6 m path touches ~150 cells of a
-    /// 60 MB preparation and reads the distance field): so the cells are first listed, then
-    /// read in one tight loop (independent loads overlap), then ANDed; and one distance
-    /// lookup clears the human for as far along the path as it proves the wide clearance.
+    /// One pass a level, one lookup a cell: each level's point gets its cell once (a box's
+    /// corner cells are the min and max of its points' cells, `cell_of` being monotone), a
+    /// cell's entry is listed and its wide plane read in the same lookup, and a cell the box
+    /// before has just read is not looked up again ([`RecentCells`]). The listing and a
+    /// separate pass over the planes were a quarter of a certified solve (`perf`); the loads
+    /// of one box do not depend on each other, so they still overlap. One distance lookup
+    /// clears the human for as far along the path as it proves the wide clearance.
     fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
         let prepared = match &self.prepared {
             Prepared::Borrowed(p) => *p,
@@ -599,63 +604,73 @@ impl<'a> Sweep<'a> {
         };
         let path = deviation.path();
         self.points.clear();
-        self.points.extend((0..=lv.n).map(|i| path.point_at(lv.s(i))));
+        self.points.extend(path.points_at((0..=lv.n).map(|i| lv.s(i))));
         human_along_path(prepared, path, lv, &self.points, self.checker.system().human_radius, work)?;
 
-        // Each segment's box of cells; a box equal to the previous one reuses its AND.
         let res = prepared.resolution();
         let eps = 1e-9 * res.max(1.0);
+        // The cells holding p − ε and p + ε: a box's cells are rounded outwards.
+        let corners = |p: Point2<f64>| {
+            let lo = prepared.cell_of(Point2::new(p.x - eps, p.y - eps));
+            let hi = prepared.cell_of(Point2::new(p.x + eps, p.y + eps));
+            (lo, hi)
+        };
         self.boxes.clear();
-        self.cells.clear();
+        self.entries.clear();
+        self.geo.clear();
+        self.seg.clear();
         let vertex_s = path.vertex_s();
         let vertices = path.points();
         let mut v = 1usize; // first vertex not yet passed
+        let mut here = corners(self.points[0]);
+        let mut recent = RecentCells::default();
         for i in 0..lv.n {
             let (s0, s1) = (lv.s(i), lv.s(i + 1));
             let (a, b) = (self.points[i], self.points[i + 1]);
+            let next = corners(b);
             let (mut lo, mut hi) = (Point2::new(a.x.min(b.x), a.y.min(b.y)), Point2::new(a.x.max(b.x), a.y.max(b.y)));
+            let (mut c0, mut c1) = (min_cell(here.0, next.0), max_cell(here.1, next.1));
             while v < vertex_s.len() && vertex_s[v] < s1 {
                 if vertex_s[v] > s0 {
                     let p = vertices[v];
                     lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
                     hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+                    let (p0, p1) = corners(p);
+                    (c0, c1) = (min_cell(c0, p0), max_cell(c1, p1));
                 }
                 v += 1;
             }
-            let (x0, y0) = prepared.cell_of(Point2::new(lo.x - eps, lo.y - eps));
-            let (x1, y1) = prepared.cell_of(Point2::new(hi.x + eps, hi.y + eps));
+            here = next;
+            let cells = (c0.0, c0.1, c1.0, c1.1);
+            let complete = c1.0 - c0.0 < MAX_BOX_CELLS && c1.1 - c0.1 < MAX_BOX_CELLS;
+            let repeat = self.boxes.last().is_some_and(|last: &SegmentBox| last.cells == cells);
+            let first = self.entries.len();
+            let planes = match self.seg.last() {
+                Some(last) if repeat => [[0; 4], [0; 4], last[2]],
+                _ => {
+                    // At 5 cm cells a segment's box spans at most 2 × 2 cells; on a finer map
+                    // more, but never more than MAX_BOX_CELLS² (such a segment certifies nothing).
+                    let (mut wide, mut any) = ([u64::MAX; 4], false);
+                    for iy in c0.1..=c1.1.min(c0.1 + MAX_BOX_CELLS - 1) {
+                        for ix in c0.0..=c1.0.min(c0.0 + MAX_BOX_CELLS - 1) {
+                            let (cell, cell_wide) = recent.get(prepared, ix, iy);
+                            self.entries.push(cell);
+                            if !cell.human_blocked {
+                                any = true;
+                                wide = and(wide, cell_wide);
+                            }
+                        }
+                    }
+                    [[0; 4], [0; 4], if any && complete { wide } else { [0; 4] }]
+                }
+            };
             let centre = Point2::from(0.5 * (lo.coords + hi.coords));
             let radius = 0.5 * (hi - lo).norm();
-            let cells = (x0, y0, x1, y1);
-            let repeat = self.boxes.last().is_some_and(|last: &SegmentBox| last.cells == cells);
-            let first = self.cells.len();
-            if !repeat {
-                // At 5 cm cells a segment's box spans at most 2 × 2 cells; on a finer map
-                // more, but never more than MAX_BOX_CELLS² (such a segment certifies nothing).
-                for iy in y0..=y1.min(y0 + MAX_BOX_CELLS - 1) {
-                    for ix in x0..=x1.min(x0 + MAX_BOX_CELLS - 1) {
-                        self.cells.push((ix, iy));
-                    }
-                }
-            }
-            self.boxes.push(SegmentBox {
-                cells,
-                centre,
-                radius,
-                first,
-                repeat,
-                complete: x1 - x0 < MAX_BOX_CELLS && y1 - y0 < MAX_BOX_CELLS,
-            });
+            self.boxes.push(SegmentBox { cells, first, repeat, complete });
+            self.geo.push((centre, radius));
+            self.seg.push(planes);
         }
-        // Where every listed cell's masks are (independent loads); the planes are read and
-        // ANDed only when a pass needs them (`plane`).
-        self.entries.clear();
-        self.entries.extend(self.cells.iter().map(|&(ix, iy)| prepared.cell_ref(ix, iy)));
-        self.geo.clear();
-        self.geo.extend(self.boxes.iter().map(|sb| (sb.centre, sb.radius)));
-        self.seg.clear();
-        self.seg.resize(lv.n, [[0; 4]; 3]);
-        self.planes_read = [false; 3];
+        self.planes_read = [false, false, true];
         self.goal_side.clear();
         Ok(())
     }
@@ -677,7 +692,7 @@ impl<'a> Sweep<'a> {
                 self.seg[i][plane] = self.seg[i - 1][plane];
                 continue;
             }
-            let end = self.boxes.get(i + 1).map_or(self.cells.len(), |next| next.first);
+            let end = self.boxes.get(i + 1).map_or(self.entries.len(), |next| next.first);
             let mut acc = [u64::MAX; 4];
             let mut any = false;
             for cell in &self.entries[sb.first..end] {
@@ -937,10 +952,7 @@ enum Proof {
 #[derive(Debug, Clone, Copy)]
 struct SegmentBox {
     cells: (i64, i64, i64, i64),
-    /// Centre and radius of a disc holding the human's positions on the segment.
-    centre: Point2<f64>,
-    radius: f64,
-    /// Index of its first cell in `Sweep::cells`.
+    /// Index of its first cell in `Sweep::entries`.
     first: usize,
     /// Same cells as the segment before (its cells are not listed again).
     repeat: bool,
@@ -950,6 +962,44 @@ struct SegmentBox {
 
 /// Most cells per side of one segment's box that the sweep reads.
 const MAX_BOX_CELLS: i64 = 8;
+
+/// The last cells a solve looked up, direct mapped by their coordinates: consecutive
+/// segments' boxes share cells (on the bench's willow deviations a certified solve lists
+/// ~350 cells and looks up ~160 of them), and a probe here is a few instructions where a
+/// lookup in the tiles is ~70 (callgrind).
+#[derive(Debug)]
+struct RecentCells {
+    slots: [((i64, i64), CellRef, BinMask); RECENT_CELLS],
+}
+
+const RECENT_CELLS: usize = 8;
+
+impl Default for RecentCells {
+    fn default() -> Self {
+        // (i64::MIN, i64::MIN) is no cell's coordinates.
+        let none = CellRef::OUTSIDE;
+        Self { slots: [((i64::MIN, i64::MIN), none, [0; 4]); RECENT_CELLS] }
+    }
+}
+
+impl RecentCells {
+    /// Where cell (ix, iy)'s masks are, and its wide plane.
+    fn get(&mut self, prepared: &PreparedMap, ix: i64, iy: i64) -> (CellRef, BinMask) {
+        let slot = &mut self.slots[(ix as usize).wrapping_add((iy as usize).wrapping_mul(3)) % RECENT_CELLS];
+        if slot.0 != (ix, iy) {
+            let (cell, masks) = prepared.cell(ix, iy);
+            *slot = ((ix, iy), cell, masks.free_wide);
+        }
+        (slot.1, slot.2)
+    }
+}
+
+fn min_cell(a: (i64, i64), b: (i64, i64)) -> (i64, i64) {
+    (a.0.min(b.0), a.1.min(b.1))
+}
+fn max_cell(a: (i64, i64), b: (i64, i64)) -> (i64, i64) {
+    (a.0.max(b.0), a.1.max(b.1))
+}
 
 /// The human's disc along every piece of the path, exactly under SPEC §4 where the distance
 /// field cannot clear it. One lookup at q with clearance c > wide clears the path for arc
@@ -1024,11 +1074,16 @@ fn human_along_path(
 /// which entries are known is kept in one bit each: starting a solve clears 36 bytes a
 /// segment. (Writing every segment's 2 KB of NaNs at the start of a solve took 0.1–0.3 ms
 /// at 6 m, and a first allocation of all of them up to 0.8 ms, measured in `tandem eval`.)
+/// Blocks are kept from solve to solve and handed out again unwritten: the known bits guard
+/// their stale values (zeroing each new block was three quarters of a query-time
+/// refinement's cache misses, ~400 KB a solve, callgrind).
 #[derive(Debug, Default)]
 struct BoundCache {
     /// Per segment: the index of its block in `blocks` (`u32::MAX`: none yet).
     block_of: Vec<u32>,
     known: Vec<BinMask>,
+    /// Blocks handed out in this solve: the first `used` of `blocks`.
+    used: usize,
     blocks: Vec<[f64; BINS]>,
 }
 
@@ -1039,7 +1094,7 @@ impl BoundCache {
         self.block_of.resize(segments, u32::MAX);
         self.known.clear();
         self.known.resize(segments, [0; 4]);
-        self.blocks.clear();
+        self.used = 0;
     }
 
     fn get(&self, i: usize, b: usize) -> Option<f64> {
@@ -1048,8 +1103,11 @@ impl BoundCache {
 
     fn set(&mut self, i: usize, b: usize, value: f64) {
         if self.block_of[i] == u32::MAX {
-            self.block_of[i] = self.blocks.len() as u32;
-            self.blocks.push([0.0; BINS]);
+            if self.used == self.blocks.len() {
+                self.blocks.push([0.0; BINS]);
+            }
+            self.block_of[i] = self.used as u32;
+            self.used += 1;
         }
         self.known[i] = set(self.known[i], b);
         self.blocks[self.block_of[i] as usize][b] = value;
