@@ -36,7 +36,9 @@ fn main() -> Result<(), Error> {
     let deviations: Vec<Deviation> =
         sample_cases(&map, &checker, 200, 11, &options)?.iter().filter_map(|c| c.deviation()).collect();
     let mut sweep = Sweep::new(&checker, &prepared, SweepOptions::default())?;
-    let search = || Search::within(Duration::from_millis(100));
+    // Generous, so that no solve ends on the clock under valgrind (~50× slower): the band's
+    // own check budget bounds it, and instruction counts stay deterministic.
+    let search = || Search::within(Duration::from_secs(10));
     let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
 
     let chosen: Vec<usize> = match env("INDICES") {

@@ -136,6 +136,11 @@ impl HumanPath {
         let s = s.clamp(0.0, self.length());
         // First vertex whose arc length reaches s; the segment ending there contains s.
         let i = self.cumulative.partition_point(|&c| c < s).clamp(1, self.points.len() - 1);
+        self.on_piece(i, s)
+    }
+
+    /// p_h(s) on the piece ending at vertex i (s clamped to [0, S] already).
+    fn on_piece(&self, i: usize, s: f64) -> Point2<f64> {
         let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
         let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
         self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
@@ -156,9 +161,7 @@ impl HumanPath {
             while i < last && self.cumulative[i] < s {
                 i += 1;
             }
-            let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
-            let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
-            self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
+            self.on_piece(i, s)
         })
     }
 

@@ -24,6 +24,7 @@ use crate::deviation::Deviation;
 use crate::planner::{NoPlanReason, Search};
 use crate::prepared::{BIN_WIDTH, BINS, PreparedMap};
 use crate::system::wrap_angle;
+use nalgebra::Point2;
 use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
 use std::time::Instant;
@@ -323,7 +324,9 @@ impl Sweep<'_> {
         if let Some(known) = cache.get(i, b) {
             return known;
         }
-        let (centre, rho) = self.geo[i];
+        // A disc holding the segment's human positions: its box's circumscribed one.
+        let (lo, hi) = self.spans[i];
+        let (centre, rho) = (Point2::from(0.5 * (lo.coords + hi.coords)), 0.5 * (hi - lo).norm());
         let value = match &self.prepared {
             super::Prepared::Borrowed(p) => p.inner_clearance(centre, rho, b, whole_bin),
             super::Prepared::Shared(p) => p.inner_clearance(centre, rho, b, whole_bin),
@@ -387,35 +390,5 @@ impl Sweep<'_> {
             }
             None => false,
         }
-    }
-}
-
-/// Per level and lattice state, the state's clearance under the band's checker once checked
-/// (negative: blocked). The values are kept from search to search and only the bits saying
-/// which this search has written are cleared: (n + 1)·states bits instead of as many floats
-/// (790 KB at 6 m on the fine lattice, written at the start of every band search).
-#[derive(Debug, Default)]
-pub(super) struct StateClearances {
-    values: Vec<f32>,
-    known: Vec<u64>,
-}
-
-impl StateClearances {
-    /// Forgets every entry and makes room for `len`.
-    fn reset(&mut self, len: usize) {
-        if self.values.len() < len {
-            self.values.resize(len, 0.0);
-        }
-        self.known.clear();
-        self.known.resize(len.div_ceil(64), 0);
-    }
-
-    fn get(&self, k: usize) -> Option<f32> {
-        (self.known[k / 64] >> (k % 64) & 1 == 1).then(|| self.values[k])
-    }
-
-    fn set(&mut self, k: usize, clearance: f32) {
-        self.known[k / 64] |= 1 << (k % 64);
-        self.values[k] = clearance;
     }
 }

@@ -87,7 +87,7 @@ mod depth_first;
 mod fine_proof;
 
 use bins::*;
-use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, StateClearances, Tier};
+use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -161,8 +161,9 @@ pub struct Sweep<'a> {
     points: Vec<Point2<f64>>,
     /// Per inner segment: the AND of its cells' (free, margin, wide) masks.
     seg: Vec<[BinMask; 3]>,
-    /// Per inner segment: centre and radius of a disc holding the human's positions.
-    geo: Vec<(Point2<f64>, f64)>,
+    /// Per inner segment: the corners of a box holding the human's positions (the query-time
+    /// bounds' disc is derived from it where one is needed).
+    spans: Vec<(Point2<f64>, Point2<f64>)>,
     /// Per inner segment and bin: the query-time clearance bound once computed, for θ
     /// anywhere in the bin and for θ at its centre (a step that keeps its bin).
     clb: BoundCache,
@@ -179,13 +180,14 @@ pub struct Sweep<'a> {
     /// Which inner planes of `seg` this solve has read.
     planes_read: [bool; 3],
     /// Depth-first search: states entered per level, the next step to try per level on the
-    /// current path, and (band) each state's clearance under the 1 mm checker.
+    /// current path, and (band) each state's clearance under the 1 mm checker (negative:
+    /// blocked).
     visited: Vec<u64>,
     cursor: Vec<usize>,
     /// Per level: the bins from which the end may still be reached ([`Self::goal_side`]);
     /// empty until a depth-first search of this solve needs it.
     goal_side: Vec<BinMask>,
-    clearance: StateClearances,
+    clearance: KnownValues<f32>,
     /// The orientation lattice `bins` is on.
     grid: Grid,
     /// Depth-first search: deepest level reached.
@@ -268,7 +270,7 @@ impl<'a> Sweep<'a> {
             counters: SweepCounters::default(),
             points: Vec::new(),
             seg: Vec::new(),
-            geo: Vec::new(),
+            spans: Vec::new(),
             clb: BoundCache::default(),
             clb_stay: BoundCache::default(),
             reach: Vec::new(),
@@ -279,7 +281,7 @@ impl<'a> Sweep<'a> {
             visited: Vec::new(),
             cursor: Vec::new(),
             goal_side: Vec::new(),
-            clearance: StateClearances::default(),
+            clearance: KnownValues::default(),
             grid: Grid::new(1, 0.0),
             deepest: 0,
             preferred: Vec::new(),
@@ -617,7 +619,7 @@ impl<'a> Sweep<'a> {
         };
         self.boxes.clear();
         self.entries.clear();
-        self.geo.clear();
+        self.spans.clear();
         self.seg.clear();
         let vertex_s = path.vertex_s();
         let vertices = path.points();
@@ -664,10 +666,8 @@ impl<'a> Sweep<'a> {
                     [[0; 4], [0; 4], if any && complete { wide } else { [0; 4] }]
                 }
             };
-            let centre = Point2::from(0.5 * (lo.coords + hi.coords));
-            let radius = 0.5 * (hi - lo).norm();
             self.boxes.push(SegmentBox { cells, first, repeat, complete });
-            self.geo.push((centre, radius));
+            self.spans.push((lo, hi));
             self.seg.push(planes);
         }
         self.planes_read = [false, false, true];
@@ -1069,48 +1069,57 @@ fn human_along_path(
     Ok(())
 }
 
-/// Per inner segment and bin, a query-time bound once computed. A solve computes bounds on
-/// few segments, so a segment gets its block of values when its first bound is stored, and
-/// which entries are known is kept in one bit each: starting a solve clears 36 bytes a
-/// segment. (Writing every segment's 2 KB of NaNs at the start of a solve took 0.1–0.3 ms
-/// at 6 m, and a first allocation of all of them up to 0.8 ms, measured in `tandem eval`.)
-/// Blocks are kept from solve to solve and handed out again unwritten: the known bits guard
-/// their stale values (zeroing each new block was three quarters of a query-time
-/// refinement's cache misses, ~400 KB a solve, callgrind).
+/// Per inner segment and bin, a query-time bound once computed (a solve computes bounds on
+/// few segments; writing every segment's 2 KB of NaNs at the start of a solve took
+/// 0.1–0.3 ms at 6 m, measured in `tandem eval`).
 #[derive(Debug, Default)]
-struct BoundCache {
-    /// Per segment: the index of its block in `blocks` (`u32::MAX`: none yet).
-    block_of: Vec<u32>,
-    known: Vec<BinMask>,
-    /// Blocks handed out in this solve: the first `used` of `blocks`.
-    used: usize,
-    blocks: Vec<[f64; BINS]>,
-}
+struct BoundCache(KnownValues<f64>);
 
 impl BoundCache {
     /// Forgets every entry and makes room for `segments`.
     fn reset(&mut self, segments: usize) {
-        self.block_of.clear();
-        self.block_of.resize(segments, u32::MAX);
-        self.known.clear();
-        self.known.resize(segments, [0; 4]);
-        self.used = 0;
+        self.0.reset(segments * BINS);
     }
 
     fn get(&self, i: usize, b: usize) -> Option<f64> {
-        has(*self.known.get(i)?, b).then(|| self.blocks[self.block_of[i] as usize][b])
+        self.0.get(i * BINS + b)
     }
 
     fn set(&mut self, i: usize, b: usize, value: f64) {
-        if self.block_of[i] == u32::MAX {
-            if self.used == self.blocks.len() {
-                self.blocks.push([0.0; BINS]);
-            }
-            self.block_of[i] = self.used as u32;
-            self.used += 1;
+        self.0.set(i * BINS + b, value);
+    }
+}
+
+/// Values written during one search, of many that could be: the values are kept from search
+/// to search and only the bits saying which this search has written are cleared, one bit a
+/// value. (Zeroing the query-time bounds' blocks was three quarters of a query-time
+/// refinement's cache misses, ~400 KB a solve, callgrind; the band's state clearances are up
+/// to 790 KB at 6 m on the fine lattice.)
+#[derive(Debug, Default)]
+struct KnownValues<T> {
+    values: Vec<T>,
+    known: Vec<u64>,
+}
+
+impl<T: Copy + Default> KnownValues<T> {
+    /// Forgets every value and makes room for `len`.
+    fn reset(&mut self, len: usize) {
+        if self.values.len() < len {
+            self.values.resize(len, T::default());
         }
-        self.known[i] = set(self.known[i], b);
-        self.blocks[self.block_of[i] as usize][b] = value;
+        self.known.clear();
+        self.known.resize(len.div_ceil(64), 0);
+    }
+
+    /// Value k, if this search has written it.
+    fn get(&self, k: usize) -> Option<T> {
+        let written = self.known.get(k / 64).is_some_and(|w| w >> (k % 64) & 1 == 1);
+        written.then(|| self.values[k])
+    }
+
+    fn set(&mut self, k: usize, value: T) {
+        self.known[k / 64] |= 1 << (k % 64);
+        self.values[k] = value;
     }
 }
 
