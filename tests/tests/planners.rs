@@ -172,13 +172,6 @@ fn a_robot_pushed_into_a_wall_faster_than_it_can_turn_has_no_plan() {
 fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
     use tandem_core::planner::{Guided, GuidedOptions};
     use tandem_core::prepared::PreparedMap;
-    /// A prediction fixed in advance.
-    struct Fixed(Vec<f64>);
-    impl Predictor for Fixed {
-        fn predict(&self, _: &Deviation) -> Result<Vec<f64>, String> {
-            Ok(self.0.clone())
-        }
-    }
     let map = tandem_core::map::generate::default_map();
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
     let prepared = PreparedMap::new(&checker, Default::default());
@@ -196,7 +189,8 @@ fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
     for (i, case) in cases.iter().enumerate() {
         let dev = case.deviation().unwrap();
         let lattice = plan(&checker, &dev, Planner::Lattice, 0);
-        let wrong = Fixed(vec![dev.theta0() + std::f64::consts::PI; dev.path().points().len()]);
+        // Predictions fixed in advance: the opposite orientation throughout, a plan's own.
+        let wrong = vec![dev.theta0() + std::f64::consts::PI; dev.path().points().len()];
         for follow in [false, true] {
             let bad = guided(&checker, &prepared, &wrong, follow).solve(&dev, &search(i as u64));
             assert_valid(&map, &dev, &bad.outcome, &format!("case {i} guided wrong (follow {follow})"));
@@ -206,7 +200,7 @@ fn guided_plans_are_valid_with_good_and_with_wrong_guidance() {
         }
         if let Some(plan) = lattice.plan() {
             feasible += 1;
-            let good = Fixed(plan.theta_at_vertices(&dev));
+            let good = plan.theta_at_vertices(&dev);
             let result = guided(&checker, &prepared, &good, false).solve(&dev, &search(i as u64));
             assert_valid(&map, &dev, &result.outcome, &format!("case {i} guided good"));
             solved_good += usize::from(result.plan().is_some());

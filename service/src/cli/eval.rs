@@ -92,9 +92,11 @@ struct MapOutcome {
     cases: usize,
     feasible: usize,
     /// Of those, the deviations whose predicted sequence alone is a valid plan, as the
-    /// network gives it and projected onto the prepared map.
+    /// network gives it and projected onto the prepared map, and whose sweep plan (the
+    /// labels) is one when taken at the vertices alike: what a perfect network would reach.
     sequence_valid: usize,
     projected_valid: usize,
+    label_valid: usize,
     undecided: usize,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
@@ -188,6 +190,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             feasible: 0,
             sequence_valid: 0,
             projected_valid: 0,
+            label_valid: 0,
             undecided: 0,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -199,6 +202,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 outcome.feasible += 1;
                 outcome.sequence_valid += usize::from(c.sequence_valid);
                 outcome.projected_valid += usize::from(c.projected_valid);
+                outcome.label_valid += usize::from(c.label_valid);
                 outcome.predictions.push(p);
             }
             outcome.runs.extend(c.runs);
@@ -246,6 +250,7 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
                 undecided: o.undecided,
                 sequence_valid: o.sequence_valid,
                 sequence_projected_valid: o.projected_valid,
+                label_sequence_valid: o.label_valid,
                 angular_error: AngularError::of(&o.predictions),
                 angular_error_of_theta0_throughout: AngularError::of(&theta0_baseline(&o.predictions)),
                 comparisons: compare(&o.runs, args.budget_ms),
@@ -317,6 +322,9 @@ struct MapResults<'a> {
     sequence_valid: usize,
     /// The same for the prediction projected onto the prepared map.
     sequence_projected_valid: usize,
+    /// The same for the sweep's plan (the training labels) taken at the vertices: the
+    /// ceiling of `sequence_valid`.
+    label_sequence_valid: usize,
     angular_error: Option<AngularError>,
     angular_error_of_theta0_throughout: Option<AngularError>,
     comparisons: Vec<Comparison>,
@@ -333,6 +341,8 @@ struct CaseOutcome {
     sequence_valid: bool,
     /// The same for the prediction projected onto the prepared map.
     projected_valid: bool,
+    /// The same for the sweep's plan taken at the vertices (the labels GuidanceNet learns).
+    label_valid: bool,
     undecided: bool,
     runs: Vec<Run>,
     plans: Vec<PlanRecord>,
@@ -357,6 +367,7 @@ impl<'a> Contenders<'a> {
             prediction: None,
             sequence_valid: false,
             projected_valid: false,
+            label_valid: false,
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -376,7 +387,7 @@ impl<'a> Contenders<'a> {
         let length = deviation.path().length().round() as u32;
         let planned = first.plan().is_some() || lattice.plan().is_some();
         // The sequence alone: the tree's first try, with no search iteration allowed, as the
-        // network gives it and as the guided planner projects it.
+        // network gives it, as the guided planner projects it, and the sweep's plan taken alike.
         let sequence_only = GuidedOptions { follow: false, ..self.guided };
         let alone = |p: &dyn Predictor| {
             Guided::new(self.exact, Some(p), sequence_only)
@@ -389,6 +400,7 @@ impl<'a> Contenders<'a> {
             prediction: Some((prediction, label)),
             sequence_valid: alone(self.predictor),
             projected_valid: alone(&projected),
+            label_valid: first.plan().is_some_and(|p| alone(&p.theta_at_vertices(&deviation))),
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -497,12 +509,14 @@ fn print_map(o: &MapOutcome, budget_ms: f64) {
     );
     let share = |n: usize| 100.0 * n as f64 / o.feasible.max(1) as f64;
     eprintln!(
-        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %; projected onto the prepared map: {}, {:.0} %)",
+        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %; projected onto the prepared map: {}, {:.0} %; the sweep's plans, the labels, taken alike: {}, {:.0} %)",
         o.sequence_valid,
         o.feasible,
         share(o.sequence_valid),
         o.projected_valid,
-        share(o.projected_valid)
+        share(o.projected_valid),
+        o.label_valid,
+        share(o.label_valid)
     );
     if let Some(e) = AngularError::of(&o.predictions) {
         let base = AngularError::of(&theta0_baseline(&o.predictions)).map_or(f64::NAN, |b| b.mean_deg);

@@ -165,6 +165,13 @@ pub struct Guided<'a> {
     prepared: Option<&'a PreparedMap>,
 }
 
+/// A sequence fixed in advance (a label, a test's guess): the same for every deviation.
+impl Predictor for Vec<f64> {
+    fn predict(&self, _: &Deviation) -> Result<Vec<f64>, String> {
+        Ok(self.clone())
+    }
+}
+
 impl std::fmt::Debug for dyn Predictor + '_ {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("Predictor")
