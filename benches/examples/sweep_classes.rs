@@ -12,8 +12,10 @@
 //! ```
 //!
 //! `CLASS`: certified | refined | proof | band | other (empty: all); `INDICES`: solve these
-//! deviations instead of classing (nothing outside the loop is solved then); `SECS` (default
-//! 5) or `ITERS` (passes over the class) bound the loop. `TANDEM_BENCH_MAP` picks another map.
+//! deviations instead of classing (nothing outside the loop is solved then, unless
+//! `OUTCOMES`); `SECS` (default 5) or `ITERS` (passes over the class) bound the loop;
+//! `OUTCOMES` set: each chosen deviation's status, band checks and time first.
+//! `TANDEM_BENCH_MAP` picks another map.
 
 use std::time::{Duration, Instant};
 use tandem_core::cases::{SamplingOptions, sample_cases};
@@ -58,6 +60,15 @@ fn main() -> Result<(), Error> {
             chosen
         }
     };
+    if env("OUTCOMES").is_some() {
+        for &k in &chosen {
+            let d = deviations.get(k).ok_or("an index beyond the deviations")?;
+            let t = Instant::now();
+            let r = sweep.solve(d, &search());
+            let us = t.elapsed().as_secs_f64() * 1e6;
+            eprintln!("{k}: {:?} band checks {:?}, {us:.0} µs", r.status(), r.stats.band_checks);
+        }
+    }
     let secs: f64 = env("SECS").map(|s| s.parse()).transpose()?.unwrap_or(5.0);
     let passes: Option<usize> = env("ITERS").map(|s| s.parse()).transpose()?;
     let started = Instant::now();
