@@ -82,6 +82,11 @@ const CORNER_RADIUS_FRACTION: f64 = 0.3;
 /// Sub-bins of the sharp query-time outer test.
 const SHARP_SPLIT: usize = 4;
 
+/// How far (m) the sharp test looks for the table's clearance: the slack it can report, so
+/// that a bin near an obstacle is tested again after the human has moved that far rather
+/// than at every level (~3 cm apart), at the cost of a wider search per test.
+const RECT_SLACK: f64 = 0.05;
+
 /// A set of orientation bins: bit b of word b / 64 is bin b.
 pub type BinMask = [u64; 4];
 
@@ -271,8 +276,10 @@ pub struct PreparedMap {
     /// (offset along θ, offset to its left, |offset|·δ + 10 µm − radius) of the outer
     /// discs: the robot, the table's inscribed discs and its corner discs.
     outer_circles: Vec<(f64, f64, f64)>,
-    /// Their radii.
-    outer_radii: Vec<f64>,
+    /// Their radii and levers |offset| (how far a disc's centre moves per radian).
+    outer_radii: Vec<(f64, f64)>,
+    /// The lever of the table's corners about the human's pivot (m per radian).
+    table_lever: f64,
     /// How far a point of the table can lie outside its outer discs (m), sampled.
     table_gap: f64,
     /// Slack below which [`Self::sharp_outer_slack`] can block a bin (m).
@@ -423,7 +430,8 @@ impl PreparedMap {
             .chain(inscribed.iter().map(|&o| (o, 0.0, inscribed_r)))
             .chain(corners)
             .collect();
-        let outer_radii = outer_discs.iter().map(|d| d.2).collect();
+        let outer_radii = outer_discs.iter().map(|&(a, l, r)| (r, a.hypot(l))).collect();
+        let table_lever = (0.5 * system.pivot_distance + 0.5 * system.table_length).hypot(0.5 * system.table_width);
         let table_gap = cover_gap(&system, &outer_discs[1..]);
         // A sub-bin's centre lies within ¾ of a bin's δ of the bin's: a disc can block a
         // sub-bin where its slack at the bin is below 1.5·o·δ, the table where a disc's is
@@ -459,6 +467,7 @@ impl PreparedMap {
             inner_circles,
             outer_circles,
             outer_radii,
+            table_lever,
             table_gap,
             sharp_near,
             units,
@@ -691,10 +700,10 @@ impl PreparedMap {
         let mut slack = f64::INFINITY;
         // The least lower bound on D − r over the table's discs.
         let mut table_near = f64::INFINITY;
-        for (c, (&(a, l, _), &r)) in self.outer_circles.iter().zip(&self.outer_radii).enumerate() {
+        for (c, (&(a, l, _), &(r, lever))) in self.outer_circles.iter().zip(&self.outer_radii).enumerate() {
             let x = p + a * u + l * v;
             let (mut d, mut e) = self.lattice_distance(x);
-            let tolerance = a.hypot(l) * delta + 1e-5 - r;
+            let tolerance = lever * delta + 1e-5 - r;
             if d + e + tolerance >= 0.0 && d - e + tolerance < 0.0 {
                 // Undecided at the lattice's rounding: the exact distance decides.
                 (d, e) = (self.band.exact_distance_within(x, r), 0.0);
@@ -712,12 +721,19 @@ impl PreparedMap {
         if table_near < self.table_gap {
             let sys = &self.system;
             let (hl, hw) = (0.5 * sys.table_length, 0.5 * sys.table_width);
-            let erosion = (0.5 * sys.pivot_distance + hl).hypot(hw) * delta + 1e-5;
+            let erosion = self.table_lever * delta + 1e-5;
             let center = p + 0.5 * sys.pivot_distance * u;
-            if hl > erosion && hw > erosion && self.band.exact_rect_blocked(center, u, hl - erosion, hw - erosion) {
+            if hl <= erosion || hw <= erosion {
+                return 0.0;
+            }
+            // The shrunk rectangle moves with the human (θ fixed): it stays clear while the
+            // human moves less than its clearance, so that is the test's slack too (a
+            // slack of 0 had it tested again at every level).
+            let gap = self.band.exact_rect_clearance(center, u, hl - erosion, hw - erosion, RECT_SLACK);
+            if gap < 0.0 {
                 return -1.0;
             }
-            return 0.0;
+            return slack.min((gap - 1e-9).max(0.0));
         }
         slack.min(table_near - self.table_gap)
     }

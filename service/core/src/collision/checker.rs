@@ -234,21 +234,28 @@ impl CollisionChecker {
         best
     }
 
-    /// Whether a rectangle (centre, unit axis `u`, half length `hl` along it, half width
-    /// `hw`) shares an interior point with a blocking square: SPEC §4's exact rule for the
-    /// table, for any rectangle (the sweep's proofs test a shrunken table).
-    pub fn exact_rect_blocked(&self, center: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64) -> bool {
+    /// SPEC §4's exact rule for any rectangle (centre, unit axis `u`, half length `hl` along
+    /// it, half width `hw`; the sweep's proofs test a shrunken table), with how far from
+    /// blocked: negative when it shares an interior point with a blocking square, else a
+    /// lower bound on its distance to the blocking set where that is below `limit`, else
+    /// `limit`.
+    pub fn exact_rect_clearance(&self, center: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, limit: f64) -> f64 {
         if self.center_blocked(center) {
-            return true;
+            return -1.0;
         }
-        if self.point_clearance(center) >= hl.hypot(hw) {
-            return false;
+        if self.point_clearance(center) >= hl.hypot(hw) + limit {
+            return limit;
         }
         let h = 0.5 * self.res;
         let (ex, ey) = rect_extents(u, hl, hw);
-        !self
-            .tiles
-            .for_each_near(self, center, ex + h, ey + h, |c| rect_square_separation(center, u, hl, hw, c, h) >= 0.0)
+        // Squares beyond the reach are `limit` away or more on the x or y axis.
+        let mut best = limit;
+        self.tiles.for_each_near(self, center, ex + h + limit, ey + h + limit, |c| {
+            // The largest separating-axis gap: at most the Euclidean distance.
+            best = best.min(rect_square_separation(center, u, hl, hw, c, h));
+            best >= 0.0
+        });
+        best
     }
 
     /// The exact distance from `p` to the nearest blocking square where it is below
@@ -589,6 +596,47 @@ mod tests {
             m.set_cell(199, i, CellState::Occupied);
         }
         m
+    }
+
+    /// The rectangle's clearance is negative exactly where it overlaps a blocking cell (by
+    /// sampling its interior), and moving it by less than the clearance keeps it clear.
+    #[test]
+    fn rectangle_clearance_is_negative_on_overlap_and_a_safe_slack() {
+        let map = crate::map::generate::default_map();
+        let c = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+        let (w, h) = map.size_m();
+        let (hl, hw) = (0.7, 0.35);
+        let (mut blocked, mut clear) = (0, 0);
+        for k in 0..400u32 {
+            let f = |m: u32| f64::from((k * m) % 997) / 997.0;
+            let center = map.origin() + Vector2::new(f(389) * w, f(541) * h);
+            let theta = f(613) * std::f64::consts::TAU;
+            let u = Vector2::new(theta.cos(), theta.sin());
+            let v = Vector2::new(-u.y, u.x);
+            let gap = c.exact_rect_clearance(center, u, hl, hw, 0.05);
+            let inside = |p: Point2<f64>| {
+                let (ix, iy) = map.cell_of(p);
+                map.blocked(ix, iy)
+            };
+            let overlaps = (0..=40).any(|i| {
+                (0..=20).any(|j| {
+                    let (a, b) = (f64::from(i) / 20.0 - 1.0, f64::from(j) / 10.0 - 1.0);
+                    inside(center + 0.999 * (a * hl * u + b * hw * v))
+                })
+            });
+            if overlaps {
+                assert!(gap < 0.0, "rectangle {k} overlaps a blocking cell, clearance {gap}");
+                blocked += 1;
+            } else if gap > 0.0 {
+                clear += 1;
+                for d in 0..16 {
+                    let phi = f64::from(d) * std::f64::consts::TAU / 16.0;
+                    let moved = center + 0.99 * gap * Vector2::new(phi.cos(), phi.sin());
+                    assert!(c.exact_rect_clearance(moved, u, hl, hw, 0.05) >= 0.0, "rectangle {k} moved by {gap}");
+                }
+            }
+        }
+        assert!(blocked > 20 && clear > 20, "blocked {blocked}, clear {clear}");
     }
 
     #[test]
