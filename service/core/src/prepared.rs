@@ -277,7 +277,7 @@ pub struct PreparedMap {
     /// discs: the robot, the table's inscribed discs and its corner discs.
     outer_circles: Vec<(f64, f64, f64)>,
     /// Their radii and levers |offset| (how far a disc's centre moves per radian).
-    outer_radii: Vec<(f64, f64)>,
+    outer_radius_lever: Vec<(f64, f64)>,
     /// The lever of the table's corners about the human's pivot (m per radian).
     table_lever: f64,
     /// How far a point of the table can lie outside its outer discs (m), sampled.
@@ -430,7 +430,7 @@ impl PreparedMap {
             .chain(inscribed.iter().map(|&o| (o, 0.0, inscribed_r)))
             .chain(corners)
             .collect();
-        let outer_radii = outer_discs.iter().map(|&(a, l, r)| (r, a.hypot(l))).collect();
+        let outer_radius_lever = outer_discs.iter().map(|&(a, l, r)| (r, a.hypot(l))).collect();
         let table_lever = (0.5 * system.pivot_distance + 0.5 * system.table_length).hypot(0.5 * system.table_width);
         let table_gap = cover_gap(&system, &outer_discs[1..]);
         // A sub-bin's centre lies within ¾ of a bin's δ of the bin's: a disc can block a
@@ -466,7 +466,7 @@ impl PreparedMap {
             lattice_h: fh,
             inner_circles,
             outer_circles,
-            outer_radii,
+            outer_radius_lever,
             table_lever,
             table_gap,
             sharp_near,
@@ -700,7 +700,7 @@ impl PreparedMap {
         let mut slack = f64::INFINITY;
         // The least lower bound on D − r over the table's discs.
         let mut table_near = f64::INFINITY;
-        for (c, (&(a, l, _), &(r, lever))) in self.outer_circles.iter().zip(&self.outer_radii).enumerate() {
+        for (c, (&(a, l, _), &(r, lever))) in self.outer_circles.iter().zip(&self.outer_radius_lever).enumerate() {
             let x = p + a * u + l * v;
             let (mut d, mut e) = self.lattice_distance(x);
             let tolerance = lever * delta + 1e-5 - r;
