@@ -117,21 +117,25 @@ impl HumanPath {
     }
 
     /// The vertices p_h(0), …, p_h(T).
+    #[inline]
     pub fn points(&self) -> &[Point2<f64>] {
         &self.points
     }
 
     /// Total arc length S.
+    #[inline]
     pub fn length(&self) -> f64 {
         self.cumulative.last().copied().unwrap_or(0.0)
     }
 
     /// Arc length at each vertex.
+    #[inline]
     pub fn vertex_s(&self) -> &[f64] {
         &self.cumulative
     }
 
     /// p_h(s), clamped to [0, S].
+    #[inline]
     pub fn point_at(&self, s: f64) -> Point2<f64> {
         let s = s.clamp(0.0, self.length());
         // First vertex whose arc length reaches s; the segment ending there contains s.
@@ -140,6 +144,7 @@ impl HumanPath {
     }
 
     /// p_h(s) on the piece ending at vertex i (s clamped to [0, S] already).
+    #[inline]
     fn on_piece(&self, i: usize, s: f64) -> Point2<f64> {
         let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
         let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
@@ -166,6 +171,7 @@ impl HumanPath {
     }
 
     /// p_h(0), the human's position when the deviation begins.
+    #[inline]
     pub fn start(&self) -> Point2<f64> {
         self.points[0]
     }

@@ -108,6 +108,10 @@ pub struct CellMasks {
 }
 
 impl CellMasks {
+    /// The masks of a cell outside the map or where the human is blocked: nothing is free.
+    pub const EMPTY: &'static CellMasks =
+        &CellMasks { maybe_free: [0; 4], free: [0; 4], free_margin: [0; 4], free_wide: [0; 4] };
+
     /// Inner plane `plane`: 0 free, 1 margin, 2 wide.
     pub fn inner(&self, plane: usize) -> &BinMask {
         match plane {
@@ -116,25 +120,6 @@ impl CellMasks {
             _ => &self.free,
         }
     }
-}
-
-/// The masks of a cell outside the map or where the human is blocked: nothing is free.
-static EMPTY_CELL: CellMasks = CellMasks { maybe_free: [0; 4], free: [0; 4], free_margin: [0; 4], free_wide: [0; 4] };
-
-/// Where one cell's masks are held: read them with [`PreparedMap::entry`]. Small, so that a
-/// planner can list every cell of a path first and read the masks plane by plane.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CellRef {
-    /// Tile number; `u32::MAX`: outside the map or a tile where the human is blocked.
-    tile: u32,
-    entry: u16,
-    /// The human is blocked everywhere in the cell.
-    pub human_blocked: bool,
-}
-
-impl CellRef {
-    /// A cell outside the map: nothing is free, the human is blocked.
-    pub const OUTSIDE: CellRef = CellRef { tile: u32::MAX, entry: 0, human_blocked: true };
 }
 
 /// Settings of a preparation (part of its key).
@@ -533,42 +518,23 @@ impl PreparedMap {
         ((p.x - self.origin.x) / self.res, (p.y - self.origin.y) / self.res)
     }
 
-    /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it.
-    /// Outside the grid: empty masks, human blocked.
+    /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it
+    /// (builds its tile if needed). Outside the grid: empty masks, human blocked.
     pub fn masks(&self, ix: i64, iy: i64) -> (&CellMasks, bool) {
-        let (cell, masks) = self.cell(ix, iy);
-        (masks, cell.human_blocked)
-    }
-
-    /// Where the masks of padded cell (ix, iy) are held, and the masks themselves (builds its
-    /// tile if needed): one lookup for a planner that reads one plane now and may need the
-    /// others later.
-    pub fn cell(&self, ix: i64, iy: i64) -> (CellRef, &CellMasks) {
         if ix < 0 || iy < 0 || ix >= self.width as i64 || iy >= self.height as i64 {
-            return (CellRef::OUTSIDE, &EMPTY_CELL);
+            return (CellMasks::EMPTY, true);
         }
         let (ix, iy) = (ix as usize, iy as usize);
         let t = (iy / TILE) * self.tiles_x + ix / TILE;
-        let Some(slot) = self.tiles.get(t) else { return (CellRef::OUTSIDE, &EMPTY_CELL) };
+        let Some(slot) = self.tiles.get(t) else { return (CellMasks::EMPTY, true) };
         match slot.get_or_init(|| self.build_tile(ix / TILE, iy / TILE)) {
-            None => (CellRef::OUTSIDE, &EMPTY_CELL),
+            None => (CellMasks::EMPTY, true),
             Some(tile) => {
                 let (lx, ly) = (ix % TILE, iy % TILE);
-                let entry = tile.index[ly * TILE + lx];
-                let cell = CellRef { tile: t as u32, entry, human_blocked: tile.human_blocked[ly] >> lx & 1 == 1 };
-                (cell, tile.entries.get(usize::from(entry)).unwrap_or(&EMPTY_CELL))
+                let masks = tile.entries.get(usize::from(tile.index[ly * TILE + lx])).unwrap_or(CellMasks::EMPTY);
+                (masks, tile.human_blocked[ly] >> lx & 1 == 1)
             }
         }
-    }
-
-    /// The masks a [`CellRef`] of this preparation points to (empty for one outside).
-    pub fn entry(&self, cell: CellRef) -> &CellMasks {
-        self.tiles
-            .get(cell.tile as usize)
-            .and_then(|slot| slot.get())
-            .and_then(|tile| tile.as_ref())
-            .and_then(|tile| tile.entries.get(usize::from(cell.entry)))
-            .unwrap_or(&EMPTY_CELL)
     }
 
     /// Builds every tile now, on up to two threads (the service calls this at start so that

@@ -18,9 +18,6 @@ pub(crate) fn has(m: BinMask, b: usize) -> bool {
 pub(super) fn and(a: BinMask, b: BinMask) -> BinMask {
     [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
 }
-pub(super) fn or(a: BinMask, b: BinMask) -> BinMask {
-    [a[0] | b[0], a[1] | b[1], a[2] | b[2], a[3] | b[3]]
-}
 pub(super) fn is_empty(m: BinMask) -> bool {
     (m[0] | m[1] | m[2] | m[3]) == 0
 }
@@ -30,18 +27,14 @@ pub(super) fn grow1(m: BinMask) -> BinMask {
     let down = [m[0] >> 1 | m[1] << 63, m[1] >> 1 | m[2] << 63, m[2] >> 1 | m[3] << 63, m[3] >> 1 | m[0] << 63];
     [m[0] | up[0] | down[0], m[1] | up[1] | down[1], m[2] | up[2] | down[2], m[3] | up[3] | down[3]]
 }
-/// Bins reachable from `from ∩ within` by up to `steps` single-bin moves that stay in `within`.
+/// Bins reachable from `from ∩ within` by up to `steps` single-bin moves that stay in `within`:
+/// one level step of the inner propagation (every bin a step sweeps certified).
 pub(super) fn dilate_within(from: BinMask, steps: usize, within: BinMask) -> BinMask {
     let mut m = and(from, within);
     for _ in 0..steps {
         m = and(grow1(m), within);
     }
     m
-}
-/// One level step: moves of up to `steps` bins through bins of `turn` (every swept bin
-/// certified for its whole width), or staying on a bin of `stay` (certified at its centre).
-pub(super) fn step(from: BinMask, steps: usize, turn: BinMask, stay: BinMask) -> BinMask {
-    or(dilate_within(from, steps, turn), and(from, stay))
 }
 pub(super) fn wrap_bin(b: i64) -> usize {
     b.rem_euclid(BINS as i64) as usize

@@ -138,13 +138,15 @@ impl Sweep<'_> {
         };
         let grid = Grid::new(r, deviation.theta0());
         self.grid = grid;
-        self.plane(plane);
         let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
         let n = lv.n;
         let states = grid.states();
         let words = states / 64;
         if self.goal_side.len() != n + 1 {
             self.goal_side(prepared, lv);
+        }
+        if self.spans.len() != n {
+            self.spans(deviation.path(), lv);
         }
         if !resume {
             self.visited.clear();

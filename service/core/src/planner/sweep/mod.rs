@@ -63,18 +63,20 @@
 //! proof, so the caller searches on when it finds none.
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
-//! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM): about half are
-//! certified by the masks (42–50 µs, ~225 000 instructions), a tenth proven by them, a
-//! quarter certified at query time (0.17–0.2 ms), a sixth left to the band (0.9–1.1 ms), and
-//! one undecided (the whole band budget, 14–16 ms). `benches/examples/sweep_classes.rs`
-//! solves one class in a loop, for profilers.
+//! --bench core -- sweep`, per-query p50 of four runs on the 2-core VM, whose speed moves by
+//! a third between runs): about half are certified by the masks (40–54 µs, ~167 000
+//! instructions), a tenth proven by them (~156 000), a quarter certified at query time
+//! (0.17–0.24 ms), a sixth left to the band (0.9–1.3 ms), and one undecided (the whole band
+//! budget, 14–17 ms). `benches/examples/sweep_classes.rs` solves one class in a loop, for
+//! profilers.
 
 use super::guided::Guidance;
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
 use crate::collision::{CollisionChecker, State};
 use crate::deviation::Deviation;
+use crate::map::floor_to_i64;
 use crate::plan::Plan;
-use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellRef, PreparedMap, bin_of};
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellMasks, PreparedMap, bin_of};
 use crate::system::Configuration;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
@@ -162,7 +164,7 @@ pub struct Sweep<'a> {
     /// Per inner segment: the AND of its cells' (free, margin, wide) masks.
     seg: Vec<[BinMask; 3]>,
     /// Per inner segment: the corners of a box holding the human's positions (the query-time
-    /// bounds' disc is derived from it where one is needed).
+    /// bounds' disc is derived from it where one is needed); empty until a search needs it.
     spans: Vec<(Point2<f64>, Point2<f64>)>,
     /// Per inner segment and bin: the query-time clearance bound once computed, for θ
     /// anywhere in the bin and for θ at its centre (a step that keeps its bin).
@@ -172,13 +174,6 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
-    /// Per inner segment: its box of cells and where its cells start in `entries`.
-    boxes: Vec<SegmentBox>,
-    /// Where the masks of every segment's box's cells are, in order (a repeated box's are
-    /// not listed again).
-    entries: Vec<CellRef>,
-    /// Which inner planes of `seg` this solve has read.
-    planes_read: [bool; 3],
     /// Depth-first search: states entered per level, the next step to try per level on the
     /// current path, and (band) each state's clearance under the 1 mm checker (negative:
     /// blocked).
@@ -275,9 +270,6 @@ impl<'a> Sweep<'a> {
             clb_stay: BoundCache::default(),
             reach: Vec::new(),
             bins: Vec::new(),
-            boxes: Vec::new(),
-            entries: Vec::new(),
-            planes_read: [false; 3],
             visited: Vec::new(),
             cursor: Vec::new(),
             goal_side: Vec::new(),
@@ -588,17 +580,17 @@ impl<'a> Sweep<'a> {
         PlanOutcome::Found(self.plan(deviation, lv))
     }
 
-    /// Checks the human's disc along every piece of the path exactly, lists each inner
-    /// segment's cells and ANDs their wide plane (the first every solve tries).
+    /// Checks the human's disc along every piece of the path exactly and ANDs each inner
+    /// segment's cells' three inner planes into `seg`.
     /// Err: the arc length where the human's disc is blocked.
     ///
     /// One pass a level, one lookup a cell: each level's point gets its cell once (a box's
-    /// corner cells are the min and max of its points' cells, `cell_of` being monotone), a
-    /// cell's entry is listed and its wide plane read in the same lookup, and a cell the box
-    /// before has just read is not looked up again ([`RecentCells`]). The listing and a
-    /// separate pass over the planes were a quarter of a certified solve (`perf`); the loads
-    /// of one box do not depend on each other, so they still overlap. One distance lookup
-    /// clears the human for as far along the path as it proves the wide clearance.
+    /// corner cells are the min and max of its points' cells, `cell_of` being monotone), the
+    /// three planes are read in one lookup, and a cell the box before has just read is not
+    /// looked up again ([`RecentCells`]). Reading all three at once costs less than listing
+    /// the cells and reading the narrower planes later where the wide one fails (−12.5 % of
+    /// a certified solve's instructions, callgrind). One distance lookup clears the human for
+    /// as far along the path as it proves the wide clearance.
     fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
         let prepared = match &self.prepared {
             Prepared::Borrowed(p) => *p,
@@ -610,15 +602,12 @@ impl<'a> Sweep<'a> {
         human_along_path(prepared, path, lv, &self.points, self.checker.system().human_radius, work)?;
 
         let res = prepared.resolution();
-        let eps = 1e-9 * res.max(1.0);
+        let eps = 1e-9 * res.max(1.0) / res; // in cells
         // The cells holding p − ε and p + ε: a box's cells are rounded outwards.
         let corners = |p: Point2<f64>| {
-            let lo = prepared.cell_of(Point2::new(p.x - eps, p.y - eps));
-            let hi = prepared.cell_of(Point2::new(p.x + eps, p.y + eps));
-            (lo, hi)
+            let (x, y) = prepared.grid_coords(p);
+            ((floor_to_i64(x - eps), floor_to_i64(y - eps)), (floor_to_i64(x + eps), floor_to_i64(y + eps)))
         };
-        self.boxes.clear();
-        self.entries.clear();
         self.spans.clear();
         self.seg.clear();
         let vertex_s = path.vertex_s();
@@ -626,97 +615,82 @@ impl<'a> Sweep<'a> {
         let mut v = 1usize; // first vertex not yet passed
         let mut here = corners(self.points[0]);
         let mut recent = RecentCells::default();
+        let mut last_cells = None;
         for i in 0..lv.n {
             let (s0, s1) = (lv.s(i), lv.s(i + 1));
-            let (a, b) = (self.points[i], self.points[i + 1]);
-            let next = corners(b);
-            let (mut lo, mut hi) = (Point2::new(a.x.min(b.x), a.y.min(b.y)), Point2::new(a.x.max(b.x), a.y.max(b.y)));
+            let next = corners(self.points[i + 1]);
             let (mut c0, mut c1) = (min_cell(here.0, next.0), max_cell(here.1, next.1));
             while v < vertex_s.len() && vertex_s[v] < s1 {
                 if vertex_s[v] > s0 {
-                    let p = vertices[v];
-                    lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-                    hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-                    let (p0, p1) = corners(p);
+                    let (p0, p1) = corners(vertices[v]);
                     (c0, c1) = (min_cell(c0, p0), max_cell(c1, p1));
                 }
                 v += 1;
             }
             here = next;
-            let cells = (c0.0, c0.1, c1.0, c1.1);
-            let complete = c1.0 - c0.0 < MAX_BOX_CELLS && c1.1 - c0.1 < MAX_BOX_CELLS;
-            let repeat = self.boxes.last().is_some_and(|last: &SegmentBox| last.cells == cells);
-            let first = self.entries.len();
-            let planes = match self.seg.last() {
-                Some(last) if repeat => [[0; 4], [0; 4], last[2]],
-                _ => {
-                    // At 5 cm cells a segment's box spans at most 2 × 2 cells; on a finer map
-                    // more, but never more than MAX_BOX_CELLS² (such a segment certifies nothing).
-                    let (mut wide, mut any) = ([u64::MAX; 4], false);
-                    for iy in c0.1..=c1.1.min(c0.1 + MAX_BOX_CELLS - 1) {
-                        for ix in c0.0..=c1.0.min(c0.0 + MAX_BOX_CELLS - 1) {
-                            let (cell, cell_wide) = recent.get(prepared, ix, iy);
-                            self.entries.push(cell);
-                            if !cell.human_blocked {
-                                any = true;
-                                wide = and(wide, cell_wide);
-                            }
+            let cells = (c0, c1);
+            if let Some(last) = self.seg.last().copied().filter(|_| last_cells == Some(cells)) {
+                self.seg.push(last);
+                continue;
+            }
+            last_cells = Some(cells);
+            // At 5 cm cells a segment's box spans at most 2 × 2 cells; on a finer map more;
+            // a box wider than MAX_BOX_CELLS certifies nothing.
+            let mut planes = [[0; 4]; 3];
+            if c1.0 - c0.0 < MAX_BOX_CELLS && c1.1 - c0.1 < MAX_BOX_CELLS {
+                let (mut acc, mut any) = ([[u64::MAX; 4]; 3], false);
+                // (Exclusive ranges: an inclusive one's iterator costs more per step.)
+                for iy in c0.1..c1.1 + 1 {
+                    for ix in c0.0..c1.0 + 1 {
+                        let (masks, human_blocked) = recent.get(prepared, ix, iy);
+                        if !human_blocked {
+                            any = true;
+                            acc =
+                                [and(acc[0], masks.free), and(acc[1], masks.free_margin), and(acc[2], masks.free_wide)];
                         }
                     }
-                    [[0; 4], [0; 4], if any && complete { wide } else { [0; 4] }]
                 }
-            };
-            self.boxes.push(SegmentBox { cells, first, repeat, complete });
-            self.spans.push((lo, hi));
+                if any {
+                    planes = acc;
+                }
+            }
             self.seg.push(planes);
         }
-        self.planes_read = [false, false, true];
         self.goal_side.clear();
         Ok(())
     }
 
-    /// Inner plane `plane` (0 free, 1 margin, 2 wide) of every segment: the AND of its cells'
-    /// masks, into `seg[i][plane]` (read once per solve).
-    fn plane(&mut self, plane: usize) {
-        if self.planes_read[plane] {
-            return;
-        }
-        self.planes_read[plane] = true;
-        let prepared = match &self.prepared {
-            Prepared::Borrowed(p) => *p,
-            Prepared::Shared(p) => &**p,
-        };
-        for i in 0..self.boxes.len() {
-            let sb = self.boxes[i];
-            if sb.repeat && i > 0 {
-                self.seg[i][plane] = self.seg[i - 1][plane];
-                continue;
-            }
-            let end = self.boxes.get(i + 1).map_or(self.entries.len(), |next| next.first);
-            let mut acc = [u64::MAX; 4];
-            let mut any = false;
-            for cell in &self.entries[sb.first..end] {
-                if cell.human_blocked {
-                    continue;
+    /// Per inner segment, the box of the human's positions (its end points and the path's
+    /// vertices between): what the query-time bounds need, filled when a search first does.
+    fn spans(&mut self, path: &crate::deviation::HumanPath, lv: &Levels) {
+        self.spans.clear();
+        let (vertex_s, vertices) = (path.vertex_s(), path.points());
+        let mut v = 1usize; // first vertex not yet passed
+        for i in 0..lv.n {
+            let (s0, s1) = (lv.s(i), lv.s(i + 1));
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let (mut lo, mut hi) = (Point2::new(a.x.min(b.x), a.y.min(b.y)), Point2::new(a.x.max(b.x), a.y.max(b.y)));
+            while v < vertex_s.len() && vertex_s[v] < s1 {
+                if vertex_s[v] > s0 {
+                    let p = vertices[v];
+                    lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                    hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
                 }
-                any = true;
-                acc = and(acc, *prepared.entry(*cell).inner(plane));
+                v += 1;
             }
-            // A clamped (huge) box certifies nothing.
-            self.seg[i][plane] = if any && sb.complete { acc } else { [0; 4] };
+            self.spans.push((lo, hi));
         }
     }
 
     /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
     /// reached (n: the goal).
     fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
-        self.plane(plane);
         self.reach.clear();
         self.reach.resize(lv.n + 1, [0; 4]);
         self.reach[0] = single(lv.b0);
         for i in 0..lv.n {
             let mask = self.seg[i][plane];
-            let next = if i == 0 { start_set(lv, mask) } else { step(self.reach[i], lv.m, mask, mask) };
+            let next = if i == 0 { start_set(lv, mask) } else { dilate_within(self.reach[i], lv.m, mask) };
             if is_empty(next) {
                 return i;
             }
@@ -730,7 +704,7 @@ impl<'a> Sweep<'a> {
     fn extract(&mut self, lv: &Levels, plane: usize) {
         // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
         for i in (1..lv.n).rev() {
-            let back = step(self.reach[i + 1], lv.m, self.seg[i][plane], self.seg[i][plane]);
+            let back = dilate_within(self.reach[i + 1], lv.m, self.seg[i][plane]);
             self.reach[i] = and(self.reach[i], back);
         }
         self.bins.clear();
@@ -748,13 +722,16 @@ impl<'a> Sweep<'a> {
         }
         self.bins.push(best);
         for i in 1..lv.n {
-            let here = self.bins[i];
-            let next = and(step(single(here), lv.m, self.seg[i][plane], self.seg[i][plane]), self.reach[i + 1]);
+            // The nearest bin that a certified step reaches (every bin swept from `here` set in
+            // the segment's mask) and from which S is still reachable.
+            let (here, seg, next) = (self.bins[i], self.seg[i][plane], self.reach[i + 1]);
             let mut chosen = here;
+            let mut open = [has(seg, here); 2];
             'search: for d in 0..=lv.m as i64 {
-                for sign in [1i64, -1] {
+                for (open, sign) in open.iter_mut().zip([1i64, -1]) {
                     let b = wrap_bin(here as i64 + sign * d);
-                    if has(next, b) {
+                    *open &= has(seg, b);
+                    if *open && has(next, b) {
                         chosen = b;
                         break 'search;
                     }
@@ -844,6 +821,9 @@ impl<'a> Sweep<'a> {
         let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
         let mut tested = vec![0usize; BINS * discs];
         let mut retest = vec![0usize; BINS * discs];
+        // Per bin: the first level at which one of its discs is due again (the least of
+        // their `retest`), so that a bin none is due in costs one comparison.
+        let mut due = [0usize; BINS];
         let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
         let sharp_near = prepared.sharp_near();
         let (b0, _) = bin_of(deviation.theta0());
@@ -863,19 +843,26 @@ impl<'a> Sweep<'a> {
                 // A disc tested at level j with slack L cannot block while the human has
                 // moved less than L since (at most ds a level): no need to test it again.
                 for b in bits(r) {
-                    for c in 0..discs {
-                        let k = b * discs + c;
-                        if i < retest[k] {
-                            continue;
+                    if i >= due[b] {
+                        let mut next_due = usize::MAX;
+                        let (slack, tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
+                        for (c, retest) in retest[b * discs..(b + 1) * discs].iter_mut().enumerate() {
+                            if i < *retest {
+                                next_due = next_due.min(*retest);
+                                continue;
+                            }
+                            let l = prepared.outer_disc_slack(p, b, c);
+                            (slack[c], tested[c]) = (l, i);
+                            // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
+                            *retest = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
+                            next_due = next_due.min(*retest);
+                            if l < 0.0 {
+                                // (Due again at i + 1, the earliest: the other discs need not count.)
+                                r[b / 64] &= !(1 << (b % 64));
+                                break;
+                            }
                         }
-                        let l = prepared.outer_disc_slack(p, b, c);
-                        (slack[k], tested[k]) = (l, i);
-                        // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
-                        retest[k] = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
-                        if l < 0.0 {
-                            r[b / 64] &= !(1 << (b % 64));
-                            break;
-                        }
+                        due[b] = next_due;
                     }
                     if proof != Proof::Sharp || !has(r, b) {
                         continue;
@@ -948,47 +935,33 @@ enum Proof {
     Fine,
 }
 
-/// One inner segment's box of cells (padded-grid coordinates, inclusive).
-#[derive(Debug, Clone, Copy)]
-struct SegmentBox {
-    cells: (i64, i64, i64, i64),
-    /// Index of its first cell in `Sweep::entries`.
-    first: usize,
-    /// Same cells as the segment before (its cells are not listed again).
-    repeat: bool,
-    /// Every cell of the box is listed (false: the box was clamped).
-    complete: bool,
-}
-
 /// Most cells per side of one segment's box that the sweep reads.
 const MAX_BOX_CELLS: i64 = 8;
 
 /// The last cells a solve looked up, direct mapped by their coordinates: consecutive
-/// segments' boxes share cells (on the bench's willow deviations a certified solve lists
+/// segments' boxes share cells (on the bench's willow deviations a certified solve visits
 /// ~350 cells and looks up ~160 of them), and a probe here is a few instructions where a
 /// lookup in the tiles is ~70 (callgrind).
-#[derive(Debug)]
-struct RecentCells {
-    slots: [((i64, i64), CellRef, BinMask); RECENT_CELLS],
+struct RecentCells<'a> {
+    slots: [((i64, i64), &'a CellMasks, bool); RECENT_CELLS],
 }
 
 const RECENT_CELLS: usize = 8;
 
-impl Default for RecentCells {
+impl Default for RecentCells<'_> {
     fn default() -> Self {
         // (i64::MIN, i64::MIN) is no cell's coordinates.
-        let none = CellRef::OUTSIDE;
-        Self { slots: [((i64::MIN, i64::MIN), none, [0; 4]); RECENT_CELLS] }
+        Self { slots: [((i64::MIN, i64::MIN), CellMasks::EMPTY, true); RECENT_CELLS] }
     }
 }
 
-impl RecentCells {
-    /// Where cell (ix, iy)'s masks are, and its wide plane.
-    fn get(&mut self, prepared: &PreparedMap, ix: i64, iy: i64) -> (CellRef, BinMask) {
+impl<'a> RecentCells<'a> {
+    /// Cell (ix, iy)'s masks, and whether the human is blocked everywhere in it.
+    fn get(&mut self, prepared: &'a PreparedMap, ix: i64, iy: i64) -> (&'a CellMasks, bool) {
         let slot = &mut self.slots[(ix as usize).wrapping_add((iy as usize).wrapping_mul(3)) % RECENT_CELLS];
         if slot.0 != (ix, iy) {
-            let (cell, masks) = prepared.cell(ix, iy);
-            *slot = ((ix, iy), cell, masks.free_wide);
+            let (masks, human_blocked) = prepared.masks(ix, iy);
+            *slot = ((ix, iy), masks, human_blocked);
         }
         (slot.1, slot.2)
     }
