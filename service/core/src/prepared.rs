@@ -122,6 +122,19 @@ impl CellMasks {
     }
 }
 
+/// One disc of the query-time outer test, in the frame of the human's pivot and θ.
+#[derive(Debug, Clone, Copy)]
+struct OuterDisc {
+    /// Its centre's offset along θ and to the left of it (m).
+    along: f64,
+    left: f64,
+    radius: f64,
+    /// |offset|: how far its centre moves per radian of θ.
+    lever: f64,
+    /// lever·δ + 10 µm − radius, with δ half a bin: the lattice test's tolerance over a bin.
+    tolerance: f64,
+}
+
 /// Settings of a preparation (part of its key).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -258,11 +271,8 @@ pub struct PreparedMap {
     /// (offset along θ, radius) of the inner covering circles (robot, table cover) and the
     /// outer inscribed ones (robot, table inscribed).
     inner_circles: Vec<(f64, f64)>,
-    /// (offset along θ, offset to its left, |offset|·δ + 10 µm − radius) of the outer
-    /// discs: the robot, the table's inscribed discs and its corner discs.
-    outer_circles: Vec<(f64, f64, f64)>,
-    /// Their radii and levers |offset| (how far a disc's centre moves per radian).
-    outer_radius_lever: Vec<(f64, f64)>,
+    /// The outer discs: the robot, the table's inscribed discs and its corner discs.
+    outer_discs: Vec<OuterDisc>,
     /// The lever of the table's corners about the human's pivot (m per radian).
     table_lever: f64,
     /// How far a point of the table can lie outside its outer discs (m), sampled.
@@ -411,19 +421,24 @@ impl PreparedMap {
         let (corner_a, corner_l) = (0.5 * system.table_length - corner_r, 0.5 * system.table_width - corner_r);
         let corners = [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
             .map(|(sa, sl): (f64, f64)| (mid + sa * corner_a, sl * corner_l, corner_r));
-        let outer_discs: Vec<(f64, f64, f64)> = std::iter::once((system.pivot_distance, 0.0, system.robot_radius))
+        let disc_offsets: Vec<(f64, f64, f64)> = std::iter::once((system.pivot_distance, 0.0, system.robot_radius))
             .chain(inscribed.iter().map(|&o| (o, 0.0, inscribed_r)))
             .chain(corners)
             .collect();
-        let outer_radius_lever = outer_discs.iter().map(|&(a, l, r)| (r, a.hypot(l))).collect();
         let table_lever = (0.5 * system.pivot_distance + 0.5 * system.table_length).hypot(0.5 * system.table_width);
-        let table_gap = cover_gap(&system, &outer_discs[1..]);
+        let table_gap = cover_gap(&system, &disc_offsets[1..]);
         // A sub-bin's centre lies within ¾ of a bin's δ of the bin's: a disc can block a
         // sub-bin where its slack at the bin is below 1.5·o·δ, the table where a disc's is
         // below the cover gap plus 2·o·δ.
-        let o_max = outer_discs.iter().fold(0.0f64, |m, &(a, l, _)| m.max(a.hypot(l)));
+        let outer_discs: Vec<OuterDisc> = disc_offsets
+            .iter()
+            .map(|&(along, left, radius)| {
+                let lever = along.hypot(left);
+                OuterDisc { along, left, radius, lever, tolerance: lever * delta + 1e-5 - radius }
+            })
+            .collect();
+        let o_max = outer_discs.iter().fold(0.0f64, |m, d| m.max(d.lever));
         let sharp_near = (table_gap + 2.0 * o_max * delta).max(1.5 * o_max * delta) + 1e-3;
-        let outer_circles = outer_discs.iter().map(|&(a, l, r)| (a, l, a.hypot(l) * delta + 1e-5 - r)).collect();
         let units = (0..BINS).map(|b| Vector2::new(bin_center(b).cos(), bin_center(b).sin())).collect();
 
         let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
@@ -450,8 +465,7 @@ impl PreparedMap {
             lattice_w: fw,
             lattice_h: fh,
             inner_circles,
-            outer_circles,
-            outer_radius_lever,
+            outer_discs,
             table_lever,
             table_gap,
             sharp_near,
@@ -609,12 +623,12 @@ impl PreparedMap {
     /// Query-time outer test: true when every configuration with the human at `p` and θ in
     /// bin `b` is certainly blocked (an inscribed disc reaches into the blocking set).
     pub fn certainly_blocked_at(&self, p: Point2<f64>, b: usize) -> bool {
-        (0..self.outer_circles.len()).any(|c| self.outer_disc_slack(p, b, c) < 0.0)
+        (0..self.outer_discs.len()).any(|c| self.outer_disc_slack(p, b, c) < 0.0)
     }
 
     /// Discs of the query-time outer test ([`Self::outer_disc_slack`]).
     pub fn outer_discs(&self) -> usize {
-        self.outer_circles.len()
+        self.outer_discs.len()
     }
 
     /// The query-time outer test of one inscribed disc `c`: negative when it reaches into the
@@ -625,8 +639,9 @@ impl PreparedMap {
     /// d(y) − |x − y|, D is 1-Lipschitz and x moves with the human.)
     pub fn outer_disc_slack(&self, p: Point2<f64>, b: usize, c: usize) -> f64 {
         let u = self.units[b % BINS];
-        let Some(&(a, l, tolerance)) = self.outer_circles.get(c) else { return f64::INFINITY };
-        let (d, e) = self.lattice_distance(p + a * u + l * Vector2::new(-u.y, u.x));
+        let Some(disc) = self.outer_discs.get(c) else { return f64::INFINITY };
+        let (d, e) = self.lattice_distance(p + disc.along * u + disc.left * Vector2::new(-u.y, u.x));
+        let tolerance = disc.tolerance;
         if d + e + tolerance < 0.0 { d + e + tolerance - 1e-12 } else { (d - e + tolerance).max(0.0) }
     }
 
@@ -666,10 +681,10 @@ impl PreparedMap {
         let mut slack = f64::INFINITY;
         // The least lower bound on D − r over the table's discs.
         let mut table_near = f64::INFINITY;
-        for (c, (&(a, l, _), &(r, lever))) in self.outer_circles.iter().zip(&self.outer_radius_lever).enumerate() {
-            let x = p + a * u + l * v;
+        for (c, disc) in self.outer_discs.iter().enumerate() {
+            let (x, r) = (p + disc.along * u + disc.left * v, disc.radius);
             let (mut d, mut e) = self.lattice_distance(x);
-            let tolerance = lever * delta + 1e-5 - r;
+            let tolerance = disc.lever * delta + 1e-5 - r;
             if d + e + tolerance >= 0.0 && d - e + tolerance < 0.0 {
                 // Undecided at the lattice's rounding: the exact distance decides.
                 (d, e) = (self.band.exact_distance_within(x, r), 0.0);

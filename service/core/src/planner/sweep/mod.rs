@@ -64,8 +64,8 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 of four runs on the 2-core VM, whose speed moves by
-//! a third between runs): about half are certified by the masks (40–54 µs, ~167 000
-//! instructions), a tenth proven by them (~156 000), a quarter certified at query time
+//! a third between runs): about half are certified by the masks (40–54 µs, ~169 000
+//! instructions), a tenth proven by them (~157 000), a quarter certified at query time
 //! (0.17–0.24 ms), a sixth left to the band (0.9–1.3 ms), and one undecided (the whole band
 //! budget, 14–17 ms). `benches/examples/sweep_classes.rs` solves one class in a loop, for
 //! profilers.
@@ -610,26 +610,22 @@ impl<'a> Sweep<'a> {
         };
         self.spans.clear();
         self.seg.clear();
-        let vertex_s = path.vertex_s();
-        let vertices = path.points();
-        let mut v = 1usize; // first vertex not yet passed
+        let mut between = InnerVertices::new(path);
         let mut here = corners(self.points[0]);
         let mut recent = RecentCells::default();
         let mut last_cells = None;
         for i in 0..lv.n {
-            let (s0, s1) = (lv.s(i), lv.s(i + 1));
             let next = corners(self.points[i + 1]);
             let (mut c0, mut c1) = (min_cell(here.0, next.0), max_cell(here.1, next.1));
-            while v < vertex_s.len() && vertex_s[v] < s1 {
-                if vertex_s[v] > s0 {
-                    let (p0, p1) = corners(vertices[v]);
-                    (c0, c1) = (min_cell(c0, p0), max_cell(c1, p1));
-                }
-                v += 1;
+            for k in between.of(lv, i) {
+                let (p0, p1) = corners(path.points()[k]);
+                (c0, c1) = (min_cell(c0, p0), max_cell(c1, p1));
             }
             here = next;
             let cells = (c0, c1);
-            if let Some(last) = self.seg.last().copied().filter(|_| last_cells == Some(cells)) {
+            if last_cells == Some(cells)
+                && let Some(&last) = self.seg.last()
+            {
                 self.seg.push(last);
                 continue;
             }
@@ -664,19 +660,13 @@ impl<'a> Sweep<'a> {
     /// vertices between): what the query-time bounds need, filled when a search first does.
     fn spans(&mut self, path: &crate::deviation::HumanPath, lv: &Levels) {
         self.spans.clear();
-        let (vertex_s, vertices) = (path.vertex_s(), path.points());
-        let mut v = 1usize; // first vertex not yet passed
+        let mut between = InnerVertices::new(path);
         for i in 0..lv.n {
-            let (s0, s1) = (lv.s(i), lv.s(i + 1));
             let (a, b) = (self.points[i], self.points[i + 1]);
             let (mut lo, mut hi) = (Point2::new(a.x.min(b.x), a.y.min(b.y)), Point2::new(a.x.max(b.x), a.y.max(b.y)));
-            while v < vertex_s.len() && vertex_s[v] < s1 {
-                if vertex_s[v] > s0 {
-                    let p = vertices[v];
-                    lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-                    hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-                }
-                v += 1;
+            for p in &path.points()[between.of(lv, i)] {
+                lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
             }
             self.spans.push((lo, hi));
         }
@@ -845,14 +835,14 @@ impl<'a> Sweep<'a> {
                 for b in bits(r) {
                     if i >= due[b] {
                         let mut next_due = usize::MAX;
-                        let (slack, tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
+                        let (bin_slack, bin_tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
                         for (c, retest) in retest[b * discs..(b + 1) * discs].iter_mut().enumerate() {
                             if i < *retest {
                                 next_due = next_due.min(*retest);
                                 continue;
                             }
                             let l = prepared.outer_disc_slack(p, b, c);
-                            (slack[c], tested[c]) = (l, i);
+                            (bin_slack[c], bin_tested[c]) = (l, i);
                             // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
                             *retest = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
                             next_due = next_due.min(*retest);
@@ -990,26 +980,17 @@ fn human_along_path(
     let band = prepared.band_checker();
     let margin = prepared.safety_margin();
     let wide = prepared.options().wide_clearance.max(margin);
-    let vertex_s = path.vertex_s();
-    let vertices = path.points();
+    let (vertex_s, vertices) = (path.vertex_s(), path.points());
     work.human_clearance = f64::INFINITY;
     let mut cleared_to = f64::NEG_INFINITY; // arc length up to which the human is ≥ wide clear
-    let mut v = 1usize;
+    let mut between = InnerVertices::new(path);
     for i in 0..lv.n {
         let (s0, s1) = (lv.s(i), lv.s(i + 1));
         // The pieces of the path between the two levels: (start, its s), …, (end, s1).
         let mut from = (points[i], s0);
-        loop {
-            let to = if v < vertex_s.len() && vertex_s[v] < s1 {
-                let vertex = (vertices[v], vertex_s[v]);
-                v += 1;
-                if vertex.1 <= s0 {
-                    continue;
-                }
-                vertex
-            } else {
-                (points[i + 1], s1)
-            };
+        let inner = between.of(lv, i);
+        for k in inner.start..=inner.end {
+            let to = if k < inner.end { (vertices[k], vertex_s[k]) } else { (points[i + 1], s1) };
             if to.1 > cleared_to {
                 let mid = Point2::from(0.5 * (from.0.coords + to.0.coords));
                 let s_mid = 0.5 * (from.1 + to.1);
@@ -1033,13 +1014,40 @@ fn human_along_path(
             } else {
                 work.human_clearance = work.human_clearance.min(wide);
             }
-            if to.1 >= s1 {
-                break;
-            }
             from = to;
         }
     }
     Ok(())
+}
+
+/// Walks the path's vertices that lie strictly inside the inner segments, one segment after
+/// another in order (each vertex is passed once): a segment's box, the box of its human
+/// positions and its human check all need the corners of the path between its two levels.
+struct InnerVertices<'p> {
+    vertex_s: &'p [f64],
+    /// The first vertex not yet passed (vertex 0 is the start, level 0's point).
+    next: usize,
+}
+
+impl<'p> InnerVertices<'p> {
+    fn new(path: &'p crate::deviation::HumanPath) -> Self {
+        Self { vertex_s: path.vertex_s(), next: 1 }
+    }
+
+    /// The indices of the vertices with s_i < s < s_{i+1}; segments must come in increasing i.
+    fn of(&mut self, lv: &Levels, i: usize) -> std::ops::Range<usize> {
+        let (s0, s1) = (lv.s(i), lv.s(i + 1));
+        let s = self.vertex_s;
+        // One pass, as arc lengths do not decrease: those at or before s_i come first.
+        let mut first = self.next;
+        while self.next < s.len() && s[self.next] < s1 {
+            if s[self.next] <= s0 {
+                first = self.next + 1;
+            }
+            self.next += 1;
+        }
+        first..self.next
+    }
 }
 
 /// Per inner segment and bin, a query-time bound once computed (a solve computes bounds on
