@@ -14,8 +14,11 @@
 //! `CLASS`: certified | refined | proof | band | other (empty: all); `INDICES`: solve these
 //! deviations instead of classing (nothing outside the loop is solved then, unless
 //! `OUTCOMES`); `SECS` (default 5) or `ITERS` (passes over the class) bound the loop;
-//! `OUTCOMES` set: each chosen deviation's status, band checks and time first.
-//! `TANDEM_BENCH_MAP` picks another map.
+//! `OUTCOMES` set: each chosen deviation's status, band checks and time first;
+//! `PROOFS=parallel`: the query-time proofs on a second thread (`SweepOptions::parallel_proofs`;
+//! callgrind's `--toggle-collect` then counts only the calling thread's share).
+//! `TANDEM_BENCH_MAP` picks another map, `CASES` a cases file's deviations on it (e.g. a soak's
+//! slowest) instead of the bench's.
 
 use std::time::{Duration, Instant};
 use tandem_core::cases::{SamplingOptions, sample_cases};
@@ -24,24 +27,37 @@ use tandem_core::deviation::Deviation;
 use tandem_core::planner::sweep::{Sweep, SweepCounters, SweepOptions};
 use tandem_core::planner::{PlanOutcome, PlanResult, Search};
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
+use tandem_core::record::CasesFile;
 use tandem_core::stats::Tail;
 use tandem_core::system::SystemParams;
 
 type Error = Box<dyn std::error::Error>;
 
 fn main() -> Result<(), Error> {
+    let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
     let map = tandem_benches::bench_map("../shared/maps/willow_garage/willow-full-0.05.yaml");
     let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default())?;
     let prepared = PreparedMap::new(&checker, PrepareOptions::default());
     prepared.prepare_all();
-    let options = SamplingOptions { lengths: vec![6], ..Default::default() };
-    let deviations: Vec<Deviation> =
-        sample_cases(&map, &checker, 200, 11, &options)?.iter().filter_map(|c| c.deviation()).collect();
-    let mut sweep = Sweep::new(&checker, &prepared, SweepOptions::default())?;
+    let deviations: Vec<Deviation> = match env("CASES") {
+        Some(path) => CasesFile::read(path.as_ref())?
+            .specs()
+            .into_iter()
+            .map(|spec| {
+                let spec = spec?;
+                Ok(Deviation::from_pairs(spec.theta0, &spec.human_path)?)
+            })
+            .collect::<Result<_, Error>>()?,
+        None => {
+            let options = SamplingOptions { lengths: vec![6], ..Default::default() };
+            sample_cases(&map, &checker, 200, 11, &options)?.iter().filter_map(|c| c.deviation()).collect()
+        }
+    };
+    let parallel_proofs = env("PROOFS").as_deref() == Some("parallel");
+    let mut sweep = Sweep::new(&checker, &prepared, SweepOptions { parallel_proofs, ..SweepOptions::default() })?;
     // Generous, so that no solve ends on the clock under valgrind (~50× slower): the band's
     // own check budget bounds it, and instruction counts stay deterministic.
     let search = || Search::within(Duration::from_secs(10));
-    let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
 
     let chosen: Vec<usize> = match env("INDICES") {
         Some(list) => list.split(',').map(str::parse).collect::<Result<_, _>>()?,

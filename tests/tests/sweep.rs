@@ -131,6 +131,29 @@ fn sweep_plans_on_every_shared_map_are_valid_and_infeasible_only_when_proven() {
     }
 }
 
+/// The query-time proofs on a second thread, racing the band's search, answer exactly as
+/// when they take turns with it on one thread: the same outcome (plan, proof and its
+/// `reach_s`) for every deviation, and the same counts of how each was decided.
+#[test]
+fn proofs_racing_the_band_answer_as_taking_turns() {
+    let map = tandem_core::map::generate::generate(1, &Default::default()).unwrap();
+    let checker = checker(&map);
+    let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+    let sweep = |parallel_proofs| {
+        Sweep::new(&checker, &prepared, SweepOptions { parallel_proofs, ..SweepOptions::default() }).unwrap()
+    };
+    let (mut racing, mut turns) = (sweep(true), sweep(false));
+    let options = SamplingOptions { starts_per_window: 20, ..Default::default() };
+    for (i, case) in sample_cases(&map, &checker, 400, 1, &options).unwrap().iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let (a, b) = (racing.solve(&dev, &Search::iterations(20_000)), turns.solve(&dev, &Search::iterations(20_000)));
+        assert_eq!(a.outcome, b.outcome, "case {i}");
+    }
+    let counters = turns.counters();
+    assert!(counters.band_found > 0 && counters.refined_no_passage > 0, "nothing raced: {counters:?}");
+    assert_eq!(racing.counters(), counters);
+}
+
 /// An empty 20 × 10 m room with a wall across x ∈ [10, 10.5].
 fn room_with_wall() -> Map {
     let mut map = Map::filled(400, 200, 0.05, Point2::origin(), CellState::Free).unwrap();

@@ -9,7 +9,7 @@ use std::time::Duration;
 use tandem::daemon::{DaemonOptions, serve};
 use tandem::guidance::NetPredictor;
 use tandem_core::Planner;
-use tandem_core::planner::Predictor;
+use tandem_core::planner::{Predictor, SweepOptions};
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::MapRef;
 
@@ -43,6 +43,10 @@ pub struct ServeArgs {
     /// Load no model: guided requests are answered by plain RRT as `fallback`.
     #[arg(long)]
     no_model: bool,
+    /// Where the sweep needs its band, run its proofs on a second thread meanwhile (same
+    /// answers; faster where idle cores wake at once, slower on a VM whose do not: README).
+    #[arg(long)]
+    parallel_proofs: bool,
     /// Planner for requests that leave the choice to the service.
     #[arg(long, default_value_t = DaemonOptions::default().default_planner)]
     default_planner: Planner,
@@ -67,6 +71,7 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         workers: args.workers,
         default_planner: args.default_planner,
         realtime: args.realtime.then_some(tandem_client::realtime::SERVICE_PRIORITY),
+        sweep: SweepOptions { parallel_proofs: args.parallel_proofs, ..SweepOptions::default() },
         ..Default::default()
     };
     if options.default_planner == Planner::Lattice {

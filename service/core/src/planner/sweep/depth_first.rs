@@ -26,7 +26,7 @@ use crate::prepared::{BIN_WIDTH, BINS, PreparedMap};
 use crate::system::wrap_angle;
 use nalgebra::Point2;
 use std::f64::consts::{PI, TAU};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 /// Lattice steps per bin of the band's second, finer search.
@@ -122,14 +122,8 @@ impl Sweep<'_> {
         work: &mut Work,
     ) -> Result<(), DeadEnd> {
         // Not borrowed from `self`: the search mutates its buffers while it reads the map.
-        let shared;
-        let prepared: &PreparedMap = match &self.prepared {
-            super::Prepared::Borrowed(p) => p,
-            super::Prepared::Shared(p) => {
-                shared = Arc::clone(p);
-                &shared
-            }
-        };
+        let owned = self.prepared.clone();
+        let prepared = owned.get();
         let (plane, tau, exact, budget, r, resume) = match tier {
             Tier::Bound { plane, tau } => (plane, tau, false, 0, 1, false),
             Tier::Exact { checks, resolution, resume } => {
@@ -192,7 +186,10 @@ impl Sweep<'_> {
                 break Ok(());
             }
             expansions += 1;
-            if expansions.is_multiple_of(DEADLINE_EVERY) && Instant::now() >= search.deadline {
+            // (A proof found on the other thread ends it as the deadline would.)
+            if expansions.is_multiple_of(DEADLINE_EVERY)
+                && (Instant::now() >= search.deadline || self.stop.load(Ordering::Relaxed))
+            {
                 break Err(NoPlanReason::TimeBudget);
             }
             let a = self.bins[i];
@@ -329,10 +326,7 @@ impl Sweep<'_> {
         // A disc holding the segment's human positions: its box's circumscribed one.
         let (lo, hi) = self.spans[i];
         let (centre, rho) = (Point2::from(0.5 * (lo.coords + hi.coords)), 0.5 * (hi - lo).norm());
-        let value = match &self.prepared {
-            super::Prepared::Borrowed(p) => p.inner_clearance(centre, rho, b, whole_bin),
-            super::Prepared::Shared(p) => p.inner_clearance(centre, rho, b, whole_bin),
-        };
+        let value = self.prepared.get().inner_clearance(centre, rho, b, whole_bin);
         cache.set(i, b, value);
         value
     }

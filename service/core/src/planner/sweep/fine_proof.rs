@@ -10,23 +10,22 @@
 //! where the coarse band found no plan: on the bench's willow deviations it proves the ones
 //! that neither the coarse proofs nor a long RRT or a fine lattice decide.
 
+use super::MAX_LEVELS;
 use super::depth_first::FINE_RESOLUTION;
-use super::{MAX_LEVELS, Sweep};
-use crate::deviation::Deviation;
-use crate::planner::Search;
+use super::proofs::Prover;
 use crate::prepared::{BIN_WIDTH, BINS, BinMask};
 use nalgebra::Point2;
 use std::f64::consts::PI;
-use std::time::Instant;
 
 /// Words of a fine orientation set.
 const WORDS: usize = BINS * FINE_RESOLUTION / 64;
 type FineMask = [u64; WORDS];
 
-impl Sweep<'_> {
+impl Prover<'_> {
     /// The fine outer propagation: (levels run, proven infeasible). It gives up (proving
-    /// nothing) at the search's deadline.
-    pub(super) fn fine_outer(&self, deviation: &Deviation, k: f64, search: &Search) -> (u64, bool) {
+    /// nothing) when halted.
+    pub(super) fn fine(&self) -> (u64, bool) {
+        let (deviation, k, prepared) = (self.deviation, self.k, self.prepared);
         let path = deviation.path();
         let length = path.length();
         let states = BINS * FINE_RESOLUTION;
@@ -37,7 +36,6 @@ impl Sweep<'_> {
         }
         let n = (x.ceil() as usize).max(1);
         let ds = length / n as f64;
-        let prepared = self.prepared();
         // Per level: the human's position, and the bins from which the end may still be
         // reached by the masks (backward, as in the coarse proof).
         let mut levels: Vec<(Point2<f64>, FineMask)> = (0..=n)
@@ -64,7 +62,7 @@ impl Sweep<'_> {
         let mut slack = vec![f64::NEG_INFINITY; states];
         let mut tested = vec![0usize; states];
         for (i, &(p, allowed)) in levels.iter().enumerate().skip(1) {
-            if i % 32 == 0 && Instant::now() >= search.deadline {
+            if i % 32 == 0 && self.halted() {
                 return (i as u64, false);
             }
             r = and(&grow1(&r), &allowed);

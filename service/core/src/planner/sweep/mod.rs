@@ -51,11 +51,16 @@
 //! free nor certainly blocked. The inner lattice is searched depth first again with a 1 mm
 //! margin [`CollisionChecker`] and [`MotionChecker`](crate::collision::MotionChecker) for every step nothing certifies
 //! (restricted to the outer masks' bins), within [`SweepOptions::max_band_checks`] and the
-//! [`Search`]'s deadline and iterations: on the bin centres (pausing after
-//! `BAND_PROBE_CHECKS` steps for the *sharp* proof: quarter-bin tests, the table's exact
-//! rectangle shrunk by how far it turns, exact distances where the lattice rounds), then on a
-//! lattice four times finer in θ, then the proof on such a lattice (`fine_proof`). It either
-//! finds a valid plan or answers `no_plan` — never `infeasible`, which needs a proof.
+//! [`Search`]'s deadline and iterations: on the bin centres, then on a lattice four times
+//! finer in θ. It either finds a valid plan or answers `no_plan` — never `infeasible`,
+//! which needs a proof. The query-time proofs are tried meanwhile (`proofs`): the refined
+//! one above, the *sharp* one (quarter-bin tests, the table's exact rectangle shrunk by how
+//! far it turns, exact distances where the lattice rounds), and the sharp test on a lattice
+//! finer in θ and s (`fine_proof`). They take turns with the search (the refined proof
+//! first, the sharp one after `BAND_PROBE_CHECKS` steps, which most band plans need fewer
+//! than, the fine one last); with [`SweepOptions::parallel_proofs`] they run on a second
+//! thread instead and whichever side decides first stops the other. Both give the same
+//! answers.
 //!
 //! **Following a prediction** ([`Sweep::follow`], the guided planner's second try): the
 //! query-time refinement's depth-first search with each level's candidates taken nearest a
@@ -81,15 +86,18 @@ use crate::system::Configuration;
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use tandem_types::Planner;
 
 pub(crate) mod bins;
 mod depth_first;
 mod fine_proof;
+mod proofs;
 
 use bins::*;
 use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
+use proofs::{Proof, Prover};
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -99,11 +107,18 @@ pub struct SweepOptions {
     pub resolve_band: bool,
     /// Most exact motion checks one band resolution may spend (besides the search's limits).
     pub max_band_checks: u64,
+    /// Where the band is needed, run the query-time proofs on a second thread while the
+    /// band searches for a plan, instead of taking turns with it: the same answers. Off by
+    /// default: it pays where a woken thread starts at once (a band solve of the bench's
+    /// takes a third less time on an idle machine), but on a VM whose idle cores wake
+    /// late — this project's 2-core one starts such a thread 0.07–4.6 ms after it is
+    /// spawned — it made the loaded service's tail worse (README, "Soak").
+    pub parallel_proofs: bool,
 }
 
 impl Default for SweepOptions {
     fn default() -> Self {
-        Self { resolve_band: true, max_band_checks: 20_000 }
+        Self { resolve_band: true, max_band_checks: 20_000, parallel_proofs: false }
     }
 }
 
@@ -146,10 +161,19 @@ pub struct SweepCounters {
     pub band_budget: u64,
 }
 
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 enum Prepared<'a> {
     Borrowed(&'a PreparedMap),
     Shared(Arc<PreparedMap>),
+}
+
+impl Prepared<'_> {
+    fn get(&self) -> &PreparedMap {
+        match self {
+            Prepared::Borrowed(p) => p,
+            Prepared::Shared(p) => p,
+        }
+    }
 }
 
 /// The sweep planner on one checker's map and footprint; buffers are reused across solves.
@@ -190,6 +214,9 @@ pub struct Sweep<'a> {
     /// Per level: the predicted orientation the search tries first ([`Sweep::follow`]);
     /// empty: least rotation first.
     preferred: Vec<f64>,
+    /// Set by the proof thread once it has proven no passage: the band's search stops
+    /// (shared with that thread, hence not a plain bool).
+    stop: Arc<AtomicBool>,
 }
 
 /// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
@@ -277,6 +304,7 @@ impl<'a> Sweep<'a> {
             grid: Grid::new(1, 0.0),
             deepest: 0,
             preferred: Vec::new(),
+            stop: Arc::new(AtomicBool::new(false)),
         }
     }
 
@@ -284,16 +312,15 @@ impl<'a> Sweep<'a> {
     /// its proofs, with the query-time refinement): what `tandem render --cspace` draws.
     pub fn outer_trace(&self, deviation: &Deviation) -> Vec<OuterLevel> {
         let mut trace = Vec::new();
-        self.outer(deviation, self.checker.system().max_turn_rate, Proof::Sharp, Some(&mut trace));
+        // No deadline: a picture waits for the whole propagation.
+        let search = Search::iterations(u64::MAX);
+        self.prover(deviation, &search).outer(Proof::Sharp, Some(&mut trace));
         trace
     }
 
     /// The preparation it plans on.
     pub fn prepared(&self) -> &PreparedMap {
-        match &self.prepared {
-            Prepared::Borrowed(p) => p,
-            Prepared::Shared(p) => p,
-        }
+        self.prepared.get()
     }
 
     /// What it has answered so far.
@@ -454,7 +481,6 @@ impl<'a> Sweep<'a> {
     }
 
     fn run(&mut self, deviation: &Deviation, search: &Search, work: &mut Work) -> PlanOutcome {
-        let k = self.checker.system().max_turn_rate;
         let lv = match self.prologue(deviation, work) {
             Ok(lv) => lv,
             Err(outcome) => return outcome,
@@ -484,7 +510,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let (outer_iterations, proven) = self.outer(deviation, k, Proof::Masks, None);
+        let (outer_iterations, proven) = self.prover(deviation, search).outer(Proof::Masks, None);
         work.iterations += outer_iterations;
         if proven {
             self.counters.no_passage += 1;
@@ -502,19 +528,121 @@ impl<'a> Sweep<'a> {
             }
             Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
         }
-        // The query-time proof, then the band.
-        if let Some(proof) = self.refined_proof(deviation, k, Proof::Refined, search, reach_s, work) {
-            return proof;
+        self.resolve(deviation, &lv, search, reach_s, work)
+    }
+
+    /// A prover of `deviation` on this sweep's preparation (for the proofs on this thread).
+    fn prover<'p>(&'p self, deviation: &'p Deviation, search: &Search) -> Prover<'p> {
+        let k = self.checker.system().max_turn_rate;
+        Prover { prepared: self.prepared(), deviation, k, search: *search, stop: &self.stop }
+    }
+
+    /// What the masks and the query-time search leave open: the query-time proofs against
+    /// the band's exact search for a plan. With [`SweepOptions::parallel_proofs`] the
+    /// proofs run on a thread of their own and the side that decides first stops the other;
+    /// otherwise they take turns (the refined proof, the bin centres up to
+    /// `BAND_PROBE_CHECKS` steps, the sharp proof, the rest of the bin centres, the finer
+    /// lattice, the fine proof). The answer is the same either way (a valid plan and a proof
+    /// cannot both exist, and the time budget aside each side's result is its own), and so
+    /// is a proof's `reach_s`: how far the masks and the query-time search got.
+    fn resolve(
+        &mut self,
+        deviation: &Deviation,
+        lv: &Levels,
+        search: &Search,
+        reach_s: f64,
+        work: &mut Work,
+    ) -> PlanOutcome {
+        self.stop.store(false, Ordering::Relaxed);
+        let raced = if self.options.resolve_band && self.options.parallel_proofs {
+            self.race(deviation, lv, search, work)
+        } else {
+            None
+        };
+        match raced.unwrap_or_else(|| self.take_turns(deviation, lv, search, work)) {
+            BandEnd::Found => {
+                self.counters.band_needed += 1;
+                self.band_plan(deviation, lv, work)
+            }
+            BandEnd::Proven(proof) => {
+                // (The refined proof decides before the band is needed.)
+                self.counters.band_needed += u64::from(proof != Proof::Refined);
+                self.counters.no_passage += 1;
+                self.counters.refined_no_passage += 1;
+                PlanOutcome::NoPassage { reach_s }
+            }
+            BandEnd::Ended(reason) => {
+                self.counters.band_needed += 1;
+                match reason {
+                    NoPlanReason::Undecided => self.counters.band_undecided += 1,
+                    _ => self.counters.band_budget += 1,
+                }
+                PlanOutcome::NoPlan { reason }
+            }
         }
-        self.counters.band_needed += 1;
+    }
+
+    /// The query-time proofs on a second thread while this one searches the band; `None`
+    /// when no thread could be started.
+    fn race(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> Option<BandEnd> {
+        // Not borrowed from `self`, which the band's search mutates.
+        let (stop, prepared) = (Arc::clone(&self.stop), self.prepared.clone());
+        let k = self.checker.system().max_turn_rate;
+        let prover = Prover { prepared: prepared.get(), deviation, k, search: *search, stop: &stop };
+        std::thread::scope(|scope| {
+            let proofs = std::thread::Builder::new().name("sweep-proofs".into()).spawn_scoped(scope, || {
+                let found = prover.first_proof();
+                if found.1.is_some() {
+                    prover.stop.store(true, Ordering::Relaxed);
+                }
+                found
+            });
+            let proofs = proofs.ok()?;
+            work.band_used = true;
+            let band = self.band(deviation, lv, search, work, false);
+            if band == BandEnd::Found {
+                // No proof can succeed now: stop looking for one.
+                stop.store(true, Ordering::Relaxed);
+            }
+            // (A proof thread that panicked proved nothing.)
+            let (levels, proof) = proofs.join().unwrap_or((0, None));
+            work.iterations += levels;
+            // The next search of this sweep starts unstopped.
+            stop.store(false, Ordering::Relaxed);
+            // A plan is valid by construction and a proof sound: never both.
+            debug_assert!(band != BandEnd::Found || proof.is_none(), "a plan and a proof of {deviation:?}");
+            Some(match proof {
+                Some(proof) if band != BandEnd::Found => BandEnd::Proven(proof),
+                _ => band,
+            })
+        })
+    }
+
+    /// The query-time proofs and the band's search taking turns on this thread.
+    fn take_turns(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> BandEnd {
+        let (levels, proven) = self.prover(deviation, search).run(Proof::Refined);
+        work.iterations += levels;
+        if proven {
+            return BandEnd::Proven(Proof::Refined);
+        }
         if !self.options.resolve_band {
-            return PlanOutcome::NoPlan { reason: NoPlanReason::Undecided };
+            return BandEnd::Ended(NoPlanReason::Undecided);
         }
         work.band_used = true;
-        // The bin centres first, pausing after BAND_PROBE_CHECKS steps for the sharp proof
-        // (most band plans need fewer steps; the proof costs about as much); where they have
-        // no plan, the finer lattice, and last the fine proof (the costliest).
+        self.band(deviation, lv, search, work, true)
+    }
+
+    /// The band's exact search: the bin centres first, pausing after `BAND_PROBE_CHECKS`
+    /// steps (most band plans need fewer), then the rest of them, then (where they have no
+    /// plan) the finer lattice. With `turns`, the sharp proof takes its turn at the pause and
+    /// the fine proof (the costliest) at the end.
+    fn band(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work, turns: bool) -> BandEnd {
         let mut ended = NoPlanReason::Undecided;
+        let take_turn = |sweep: &Self, proof: Proof, work: &mut Work| {
+            let (levels, proven) = sweep.prover(deviation, search).run(proof);
+            work.iterations += levels;
+            proven
+        };
         for (resolution, probe, resume) in [(1, true, false), (1, false, true), (FINE_RESOLUTION, false, false)] {
             let left = self.options.max_band_checks.saturating_sub(work.band_edges);
             let checks = if probe { left.min(BAND_PROBE_CHECKS) } else { left };
@@ -522,54 +650,18 @@ impl<'a> Sweep<'a> {
             if !go_on || checks == 0 {
                 continue;
             }
-            ended = match self.depth_first(deviation, &lv, Tier::Exact { checks, resolution, resume }, search, work) {
-                Ok(()) => return self.band_plan(deviation, &lv, work),
-                Err(end) => {
-                    // Its states were reached by checked motions: how far the system can go.
-                    reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) });
-                    end.reason
-                }
+            ended = match self.depth_first(deviation, lv, Tier::Exact { checks, resolution, resume }, search, work) {
+                Ok(()) => return BandEnd::Found,
+                Err(end) => end.reason,
             };
-            let proof = match (probe, resolution) {
-                (true, _) => Proof::Sharp,
-                (false, FINE_RESOLUTION) => Proof::Fine,
-                _ => continue,
-            };
-            if ended != NoPlanReason::TimeBudget
-                && let Some(proof) = self.refined_proof(deviation, k, proof, search, reach_s, work)
-            {
-                return proof;
+            if turns && probe && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Sharp, work) {
+                return BandEnd::Proven(Proof::Sharp);
             }
         }
-        if ended == NoPlanReason::Undecided {
-            self.counters.band_undecided += 1;
-        } else {
-            self.counters.band_budget += 1;
+        if turns && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Fine, work) {
+            return BandEnd::Proven(Proof::Fine);
         }
-        PlanOutcome::NoPlan { reason: ended }
-    }
-
-    /// The outer propagation as sharp as `proof` says (at the exact human positions): a
-    /// proof of no passage, or `None`.
-    fn refined_proof(
-        &mut self,
-        deviation: &Deviation,
-        k: f64,
-        proof: Proof,
-        search: &Search,
-        reach_s: f64,
-        work: &mut Work,
-    ) -> Option<PlanOutcome> {
-        let (outer_iterations, proven) = match proof {
-            Proof::Fine => self.fine_outer(deviation, k, search),
-            _ => self.outer(deviation, k, proof, None),
-        };
-        work.iterations += outer_iterations;
-        proven.then(|| {
-            self.counters.no_passage += 1;
-            self.counters.refined_no_passage += 1;
-            PlanOutcome::NoPassage { reach_s }
-        })
+        BandEnd::Ended(ended)
     }
 
     /// The plan the band found (in `bins`).
@@ -592,10 +684,7 @@ impl<'a> Sweep<'a> {
     /// a certified solve's instructions, callgrind). One distance lookup clears the human for
     /// as far along the path as it proves the wide clearance.
     fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
-        let prepared = match &self.prepared {
-            Prepared::Borrowed(p) => *p,
-            Prepared::Shared(p) => &**p,
-        };
+        let prepared = self.prepared.get();
         let path = deviation.path();
         self.points.clear();
         self.points.extend(path.points_at((0..=lv.n).map(|i| lv.s(i))));
@@ -760,127 +849,6 @@ impl<'a> Sweep<'a> {
         c
     }
 
-    /// The outer propagation; returns its levels and whether it proved infeasibility.
-    /// With `refined`, bins are also removed where the query-time test at the exact human
-    /// position proves them blocked. That test costs six distance lookups a bin, so (unless
-    /// a trace is drawn) it runs only on bins from which the end is still reachable by the
-    /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
-    /// of a valid plan at s_i lies in both sets, so the proof stays sound.
-    fn outer(
-        &self,
-        deviation: &Deviation,
-        k: f64,
-        proof: Proof,
-        mut trace: Option<&mut Vec<OuterLevel>>,
-    ) -> (u64, bool) {
-        let path = deviation.path();
-        let length = path.length();
-        let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
-        if !(x.is_finite() && x < (MAX_LEVELS * 4) as f64) {
-            return (0, false);
-        }
-        let n = (x.ceil() as usize).max(1);
-        let ds = length / n as f64;
-        let prepared = self.prepared();
-        let level = |i: usize| {
-            let p = path.point_at(if i == n { length } else { i as f64 * ds });
-            let (cx, cy) = prepared.cell_of(p);
-            (p, prepared.masks(cx, cy).0)
-        };
-        let refined = proof != Proof::Masks;
-        let backward = refined && trace.is_none();
-        let mut levels: Vec<(Point2<f64>, &crate::prepared::CellMasks, BinMask)> = Vec::new();
-        if backward {
-            levels.extend((0..=n).map(|i| {
-                let (p, masks) = level(i);
-                (p, masks, masks.maybe_free)
-            }));
-            for i in (0..n).rev() {
-                levels[i].2 = and(levels[i].2, grow1(levels[i + 1].2));
-            }
-        }
-        let at = |i: usize| {
-            if backward {
-                levels[i]
-            } else {
-                let (p, masks) = level(i);
-                (p, masks, masks.maybe_free)
-            }
-        };
-        let discs = if refined { prepared.outer_discs() } else { 0 };
-        let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
-        let mut tested = vec![0usize; BINS * discs];
-        let mut retest = vec![0usize; BINS * discs];
-        // Per bin: the first level at which one of its discs is due again (the least of
-        // their `retest`), so that a bin none is due in costs one comparison.
-        let mut due = [0usize; BINS];
-        let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
-        let sharp_near = prepared.sharp_near();
-        let (b0, _) = bin_of(deviation.theta0());
-        let (_, masks, allowed) = at(0);
-        let mut r = and(single(b0), allowed);
-        if let Some(t) = trace.as_deref_mut() {
-            t.push(OuterLevel { s: 0.0, cell: *masks, reach: r });
-        }
-        if is_empty(r) {
-            // The exact start check passed: the masks must agree. Claim nothing if not.
-            return (0, false);
-        }
-        for i in 1..=n {
-            let (p, masks, allowed) = at(i);
-            r = and(grow1(r), allowed);
-            if refined {
-                // A disc tested at level j with slack L cannot block while the human has
-                // moved less than L since (at most ds a level): no need to test it again.
-                for b in bits(r) {
-                    if i >= due[b] {
-                        let mut next_due = usize::MAX;
-                        let (bin_slack, bin_tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
-                        for (c, retest) in retest[b * discs..(b + 1) * discs].iter_mut().enumerate() {
-                            if i < *retest {
-                                next_due = next_due.min(*retest);
-                                continue;
-                            }
-                            let l = prepared.outer_disc_slack(p, b, c);
-                            (bin_slack[c], bin_tested[c]) = (l, i);
-                            // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
-                            *retest = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
-                            next_due = next_due.min(*retest);
-                            if l < 0.0 {
-                                // (Due again at i + 1, the earliest: the other discs need not count.)
-                                r[b / 64] &= !(1 << (b % 64));
-                                break;
-                            }
-                        }
-                        due[b] = next_due;
-                    }
-                    if proof != Proof::Sharp || !has(r, b) {
-                        continue;
-                    }
-                    // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
-                    // bin or the table's exact rectangle may block), the sharp test; its slack
-                    // is kept alike.
-                    let near =
-                        (0..discs).any(|c| slack[b * discs + c] - (i - tested[b * discs + c]) as f64 * ds < sharp_near);
-                    if near && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0 {
-                        let l = prepared.sharp_outer_slack(p, b);
-                        (sharp_slack[b], sharp_tested[b]) = (l, i);
-                        if l < 0.0 {
-                            r[b / 64] &= !(1 << (b % 64));
-                        }
-                    }
-                }
-            }
-            if let Some(t) = trace.as_deref_mut() {
-                t.push(OuterLevel { s: if i == n { length } else { i as f64 * ds }, cell: *masks, reach: r });
-            }
-            if is_empty(r) {
-                return (i as u64, true);
-            }
-        }
-        (n as u64, false)
-    }
-
     /// The plan through `bins` (states of `grid`): unwrapped θ from θ0, equal steps merged.
     fn plan(&self, deviation: &Deviation, lv: &Levels) -> Plan {
         let theta0 = deviation.theta0();
@@ -912,17 +880,15 @@ impl<'a> Sweep<'a> {
     }
 }
 
-/// How sharp an outer propagation is.
+/// How the band's resolution ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Proof {
-    /// The cell masks alone.
-    Masks,
-    /// Also the query-time test at the exact human positions.
-    Refined,
-    /// Also, near obstacles, the sub-bin test with the table's exact (shrunken) rectangle.
-    Sharp,
-    /// That test on a lattice finer in θ and s (`fine_proof`).
-    Fine,
+enum BandEnd {
+    /// A plan (in the sweep's `bins`).
+    Found,
+    /// No passage, by this proof.
+    Proven(Proof),
+    /// Neither, for this reason.
+    Ended(NoPlanReason),
 }
 
 /// Most cells per side of one segment's box that the sweep reads.

@@ -1,0 +1,199 @@
+//! The sweep's proofs of infeasibility: the outer propagation (see [`super`]) on the cell
+//! masks, sharpened at query time, and the order in which the query-time ones are tried.
+//!
+//! Why a [`Prover`] of its own, borrowing nothing from the [`Sweep`](super::Sweep): with
+//! [`SweepOptions::parallel_proofs`](super::SweepOptions::parallel_proofs) the query-time
+//! proofs run on a second thread while the band's exact search looks for a plan on the
+//! first (a valid plan and a proof of no passage cannot both exist, so whichever side
+//! decides first has the answer, and stops the other).
+
+use super::bins::*;
+use super::{MAX_LEVELS, OuterLevel};
+use crate::deviation::Deviation;
+use crate::planner::Search;
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, PreparedMap, bin_of};
+use nalgebra::Point2;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// How sharp an outer propagation is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Proof {
+    /// The cell masks alone.
+    Masks,
+    /// Also the query-time test at the exact human positions.
+    Refined,
+    /// Also, near obstacles, the sub-bin test with the table's exact (shrunken) rectangle.
+    Sharp,
+    /// That test on a lattice finer in θ and s (`fine_proof`).
+    Fine,
+}
+
+/// The query-time proofs, in the order they are tried: cheapest first.
+pub(super) const QUERY_TIME_PROOFS: [Proof; 3] = [Proof::Refined, Proof::Sharp, Proof::Fine];
+
+/// Levels between two looks at the stop flag and the clock (a query-time level costs a
+/// few microseconds).
+const HALT_EVERY: usize = 4;
+
+/// Proves that one deviation has no passage, reading only the preparation.
+pub(super) struct Prover<'p> {
+    pub prepared: &'p PreparedMap,
+    pub deviation: &'p Deviation,
+    /// The turn-rate bound k (rad/m).
+    pub k: f64,
+    /// Its deadline ends a query-time proof, proving nothing.
+    pub search: Search,
+    /// Set when the answer is known otherwise (the band found a plan): the same.
+    pub stop: &'p AtomicBool,
+}
+
+impl Prover<'_> {
+    /// Runs one proof: (levels run, proven).
+    pub(super) fn run(&self, proof: Proof) -> (u64, bool) {
+        match proof {
+            Proof::Fine => self.fine(),
+            _ => self.outer(proof, None),
+        }
+    }
+
+    /// The query-time proofs in turn until one proves: (levels run, the one that proved).
+    pub(super) fn first_proof(&self) -> (u64, Option<Proof>) {
+        let mut levels = 0;
+        for proof in QUERY_TIME_PROOFS {
+            if self.halted() {
+                break;
+            }
+            let (run, proven) = self.run(proof);
+            levels += run;
+            if proven {
+                return (levels, Some(proof));
+            }
+        }
+        (levels, None)
+    }
+
+    /// Whether it should give up: stopped, or past the deadline.
+    pub(super) fn halted(&self) -> bool {
+        self.stop.load(Ordering::Relaxed) || Instant::now() >= self.search.deadline
+    }
+
+    /// The outer propagation; returns its levels and whether it proved infeasibility. A
+    /// query-time one gives up, proving nothing, when the prover is halted.
+    /// With `refined`, bins are also removed where the query-time test at the exact human
+    /// position proves them blocked. That test costs six distance lookups a bin, so (unless
+    /// a trace is drawn) it runs only on bins from which the end is still reachable by the
+    /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
+    /// of a valid plan at s_i lies in both sets, so the proof stays sound.
+    pub(super) fn outer(&self, proof: Proof, mut trace: Option<&mut Vec<OuterLevel>>) -> (u64, bool) {
+        let (deviation, k, prepared) = (self.deviation, self.k, self.prepared);
+        let path = deviation.path();
+        let length = path.length();
+        let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
+        if !(x.is_finite() && x < (MAX_LEVELS * 4) as f64) {
+            return (0, false);
+        }
+        let n = (x.ceil() as usize).max(1);
+        let ds = length / n as f64;
+        let level = |i: usize| {
+            let p = path.point_at(if i == n { length } else { i as f64 * ds });
+            let (cx, cy) = prepared.cell_of(p);
+            (p, prepared.masks(cx, cy).0)
+        };
+        let refined = proof != Proof::Masks;
+        let backward = refined && trace.is_none();
+        let mut levels: Vec<(Point2<f64>, &crate::prepared::CellMasks, BinMask)> = Vec::new();
+        if backward {
+            levels.extend((0..=n).map(|i| {
+                let (p, masks) = level(i);
+                (p, masks, masks.maybe_free)
+            }));
+            for i in (0..n).rev() {
+                levels[i].2 = and(levels[i].2, grow1(levels[i + 1].2));
+            }
+        }
+        let at = |i: usize| {
+            if backward {
+                levels[i]
+            } else {
+                let (p, masks) = level(i);
+                (p, masks, masks.maybe_free)
+            }
+        };
+        let discs = if refined { prepared.outer_discs() } else { 0 };
+        let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
+        let mut tested = vec![0usize; BINS * discs];
+        let mut retest = vec![0usize; BINS * discs];
+        // Per bin: the first level at which one of its discs is due again (the least of
+        // their `retest`), so that a bin none is due in costs one comparison.
+        let mut due = [0usize; BINS];
+        let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
+        let sharp_near = prepared.sharp_near();
+        let (b0, _) = bin_of(deviation.theta0());
+        let (_, masks, allowed) = at(0);
+        let mut r = and(single(b0), allowed);
+        if let Some(t) = trace.as_deref_mut() {
+            t.push(OuterLevel { s: 0.0, cell: *masks, reach: r });
+        }
+        if is_empty(r) {
+            // The exact start check passed: the masks must agree. Claim nothing if not.
+            return (0, false);
+        }
+        for i in 1..=n {
+            if refined && i % HALT_EVERY == 0 && self.halted() {
+                return (i as u64, false);
+            }
+            let (p, masks, allowed) = at(i);
+            r = and(grow1(r), allowed);
+            if refined {
+                // A disc tested at level j with slack L cannot block while the human has
+                // moved less than L since (at most ds a level): no need to test it again.
+                for b in bits(r) {
+                    if i >= due[b] {
+                        let mut next_due = usize::MAX;
+                        let (bin_slack, bin_tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
+                        for (c, retest) in retest[b * discs..(b + 1) * discs].iter_mut().enumerate() {
+                            if i < *retest {
+                                next_due = next_due.min(*retest);
+                                continue;
+                            }
+                            let l = prepared.outer_disc_slack(p, b, c);
+                            (bin_slack[c], bin_tested[c]) = (l, i);
+                            // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
+                            *retest = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
+                            next_due = next_due.min(*retest);
+                            if l < 0.0 {
+                                // (Due again at i + 1, the earliest: the other discs need not count.)
+                                r[b / 64] &= !(1 << (b % 64));
+                                break;
+                            }
+                        }
+                        due[b] = next_due;
+                    }
+                    if proof != Proof::Sharp || !has(r, b) {
+                        continue;
+                    }
+                    // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
+                    // bin or the table's exact rectangle may block), the sharp test; its slack
+                    // is kept alike.
+                    let near =
+                        (0..discs).any(|c| slack[b * discs + c] - (i - tested[b * discs + c]) as f64 * ds < sharp_near);
+                    if near && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0 {
+                        let l = prepared.sharp_outer_slack(p, b);
+                        (sharp_slack[b], sharp_tested[b]) = (l, i);
+                        if l < 0.0 {
+                            r[b / 64] &= !(1 << (b % 64));
+                        }
+                    }
+                }
+            }
+            if let Some(t) = trace.as_deref_mut() {
+                t.push(OuterLevel { s: if i == n { length } else { i as f64 * ds }, cell: *masks, reach: r });
+            }
+            if is_empty(r) {
+                return (i as u64, true);
+            }
+        }
+        (n as u64, false)
+    }
+}
