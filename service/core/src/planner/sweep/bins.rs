@@ -18,6 +18,9 @@ pub(crate) fn has(m: BinMask, b: usize) -> bool {
 pub(super) fn and(a: BinMask, b: BinMask) -> BinMask {
     [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
 }
+pub(super) fn count(m: BinMask) -> usize {
+    m.iter().map(|w| w.count_ones() as usize).sum()
+}
 pub(super) fn is_empty(m: BinMask) -> bool {
     (m[0] | m[1] | m[2] | m[3]) == 0
 }

@@ -12,7 +12,7 @@
 
 use super::MAX_LEVELS;
 use super::depth_first::FINE_RESOLUTION;
-use super::proofs::Prover;
+use super::proofs::{ProofRun, Prover};
 use crate::prepared::{BIN_WIDTH, BINS, BinMask};
 use nalgebra::Point2;
 use std::f64::consts::PI;
@@ -22,9 +22,9 @@ const WORDS: usize = BINS * FINE_RESOLUTION / 64;
 type FineMask = [u64; WORDS];
 
 impl Prover<'_> {
-    /// The fine outer propagation: (levels run, proven infeasible). It gives up (proving
+    /// The fine outer propagation (its sets' width is not tracked). It gives up (proving
     /// nothing) when halted.
-    pub(super) fn fine(&self) -> (u64, bool) {
+    pub(super) fn fine(&self) -> ProofRun {
         let (deviation, k, prepared) = (self.deviation, self.k, self.prepared);
         let path = deviation.path();
         let length = path.length();
@@ -32,7 +32,7 @@ impl Prover<'_> {
         let width = BIN_WIDTH / FINE_RESOLUTION as f64;
         let x = length * k / width * (1.0 + 1e-6);
         if !(x.is_finite() && x < (MAX_LEVELS * 4 * FINE_RESOLUTION) as f64) {
-            return (0, false);
+            return ProofRun::new(0, false, usize::MAX);
         }
         let n = (x.ceil() as usize).max(1);
         let ds = length / n as f64;
@@ -55,7 +55,7 @@ impl Prover<'_> {
         r[f0 / 64] |= 1 << (f0 % 64);
         r = and(&r, &levels[0].1);
         if r.iter().all(|&w| w == 0) {
-            return (0, false);
+            return ProofRun::new(0, false, usize::MAX);
         }
         // A state tested at level j with slack L stays unblocked while the human has moved
         // less than L since.
@@ -63,7 +63,7 @@ impl Prover<'_> {
         let mut tested = vec![0usize; states];
         for (i, &(p, allowed)) in levels.iter().enumerate().skip(1) {
             if i % 32 == 0 && self.halted() {
-                return (i as u64, false);
+                return ProofRun::new(i, false, usize::MAX);
             }
             r = and(&grow1(&r), &allowed);
             for (w, bits) in r.iter_mut().enumerate() {
@@ -82,10 +82,10 @@ impl Prover<'_> {
                 }
             }
             if r.iter().all(|&w| w == 0) {
-                return (i as u64, true);
+                return ProofRun::new(i, true, 0);
             }
         }
-        (n as u64, false)
+        ProofRun::new(n, false, usize::MAX)
     }
 }
 

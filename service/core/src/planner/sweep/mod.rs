@@ -56,11 +56,12 @@
 //! which needs a proof. The query-time proofs are tried meanwhile (`proofs`): the refined
 //! one above, the *sharp* one (quarter-bin tests, the table's exact rectangle shrunk by how
 //! far it turns, exact distances where the lattice rounds), and the sharp test on a lattice
-//! finer in θ and s (`fine_proof`). They take turns with the search (the refined proof
-//! first, the sharp one after `BAND_PROBE_CHECKS` steps, which most band plans need fewer
-//! than, the fine one last); with [`SweepOptions::parallel_proofs`] they run on a second
-//! thread instead and whichever side decides first stops the other. Both give the same
-//! answers.
+//! finer in θ and s (`fine_proof`). They take turns with the search: the refined proof
+//! first; the sharp one after `BAND_PROBE_CHECKS` steps, which most band plans need fewer
+//! than, or before the first step where the refined proof's reachable set narrowed to
+//! `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one last. With
+//! [`SweepOptions::parallel_proofs`] they run on a second thread instead and whichever side
+//! decides first stops the other. Both give the same answers.
 //!
 //! **Following a prediction** ([`Sweep::follow`], the guided planner's second try): the
 //! query-time refinement's depth-first search with each level's candidates taken nearest a
@@ -510,9 +511,9 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let (outer_iterations, proven) = self.prover(deviation, search).outer(Proof::Masks, None);
-        work.iterations += outer_iterations;
-        if proven {
+        let masks = self.prover(deviation, search).outer(Proof::Masks, None);
+        work.iterations += masks.levels;
+        if masks.proven {
             self.counters.no_passage += 1;
             return PlanOutcome::NoPassage { reach_s };
         }
@@ -541,8 +542,9 @@ impl<'a> Sweep<'a> {
     /// the band's exact search for a plan. With [`SweepOptions::parallel_proofs`] the
     /// proofs run on a thread of their own and the side that decides first stops the other;
     /// otherwise they take turns (the refined proof, the bin centres up to
-    /// `BAND_PROBE_CHECKS` steps, the sharp proof, the rest of the bin centres, the finer
-    /// lattice, the fine proof). The answer is the same either way (a valid plan and a proof
+    /// `BAND_PROBE_CHECKS` steps, the sharp proof — first, where the refined proof's set
+    /// narrowed to `SHARP_FIRST_BINS` — the rest of the bin centres, the finer lattice, the
+    /// fine proof). The answer is the same either way (a valid plan and a proof
     /// cannot both exist, and the time budget aside each side's result is its own), and so
     /// is a proof's `reach_s`: how far the masks and the query-time search got.
     fn resolve(
@@ -599,7 +601,7 @@ impl<'a> Sweep<'a> {
             });
             let proofs = proofs.ok()?;
             work.band_used = true;
-            let band = self.band(deviation, lv, search, work, false);
+            let band = self.band(deviation, lv, search, work, Turns::Never);
             if band == BandEnd::Found {
                 // No proof can succeed now: stop looking for one.
                 stop.store(true, Ordering::Relaxed);
@@ -620,29 +622,32 @@ impl<'a> Sweep<'a> {
 
     /// The query-time proofs and the band's search taking turns on this thread.
     fn take_turns(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> BandEnd {
-        let (levels, proven) = self.prover(deviation, search).run(Proof::Refined);
-        work.iterations += levels;
-        if proven {
+        let refined = self.prover(deviation, search).run(Proof::Refined);
+        work.iterations += refined.levels;
+        if refined.proven {
             return BandEnd::Proven(Proof::Refined);
         }
         if !self.options.resolve_band {
             return BandEnd::Ended(NoPlanReason::Undecided);
         }
         work.band_used = true;
-        self.band(deviation, lv, search, work, true)
+        let turns = if refined.narrowest <= SHARP_FIRST_BINS { Turns::SharpFirst } else { Turns::AfterProbe };
+        self.band(deviation, lv, search, work, turns)
     }
 
     /// The band's exact search: the bin centres first, pausing after `BAND_PROBE_CHECKS`
     /// steps (most band plans need fewer), then the rest of them, then (where they have no
-    /// plan) the finer lattice. With `turns`, the sharp proof takes its turn at the pause and
-    /// the fine proof (the costliest) at the end.
-    fn band(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work, turns: bool) -> BandEnd {
-        let mut ended = NoPlanReason::Undecided;
+    /// plan) the finer lattice; the proofs take their `turns` in between.
+    fn band(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work, turns: Turns) -> BandEnd {
         let take_turn = |sweep: &Self, proof: Proof, work: &mut Work| {
-            let (levels, proven) = sweep.prover(deviation, search).run(proof);
-            work.iterations += levels;
-            proven
+            let run = sweep.prover(deviation, search).run(proof);
+            work.iterations += run.levels;
+            run.proven
         };
+        if turns == Turns::SharpFirst && take_turn(self, Proof::Sharp, work) {
+            return BandEnd::Proven(Proof::Sharp);
+        }
+        let mut ended = NoPlanReason::Undecided;
         for (resolution, probe, resume) in [(1, true, false), (1, false, true), (FINE_RESOLUTION, false, false)] {
             let left = self.options.max_band_checks.saturating_sub(work.band_edges);
             let checks = if probe { left.min(BAND_PROBE_CHECKS) } else { left };
@@ -654,11 +659,15 @@ impl<'a> Sweep<'a> {
                 Ok(()) => return BandEnd::Found,
                 Err(end) => end.reason,
             };
-            if turns && probe && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Sharp, work) {
+            if turns == Turns::AfterProbe
+                && probe
+                && ended != NoPlanReason::TimeBudget
+                && take_turn(self, Proof::Sharp, work)
+            {
                 return BandEnd::Proven(Proof::Sharp);
             }
         }
-        if turns && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Fine, work) {
+        if turns != Turns::Never && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Fine, work) {
             return BandEnd::Proven(Proof::Fine);
         }
         BandEnd::Ended(ended)
@@ -879,6 +888,26 @@ impl<'a> Sweep<'a> {
         Plan { waypoints }
     }
 }
+
+/// Where the proofs take their turns in the band's search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Turns {
+    /// Nowhere: they run on a thread of their own.
+    Never,
+    /// The sharp proof after the first `BAND_PROBE_CHECKS` steps, the fine one at the end.
+    AfterProbe,
+    /// The sharp proof before the first step, the fine one at the end.
+    SharpFirst,
+}
+
+/// Where the refined proof's reachable set narrows to this many bins or fewer at some level,
+/// the sharp proof goes before the band's exact steps instead of after the first
+/// `BAND_PROBE_CHECKS` of them. Of the band solves of the bench's deviations on six of the
+/// shared maps, 7 narrowed to one bin and the sharp proof decided all 7; of the 135 others,
+/// 122 had plans (119 on the bin centres) and 11 the sharp proof. Soak (README): answers over
+/// 2 ms 468 → 376 at 1 bin, but 495 at 2 bins, where 8 of 24 such solves had plans and paid
+/// for the proof first.
+const SHARP_FIRST_BINS: usize = 1;
 
 /// How the band's resolution ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -29,12 +29,31 @@ pub(super) enum Proof {
     Fine,
 }
 
-/// The query-time proofs, in the order they are tried: cheapest first.
+/// The query-time proofs in the order a proof thread tries them: cheapest first.
 pub(super) const QUERY_TIME_PROOFS: [Proof; 3] = [Proof::Refined, Proof::Sharp, Proof::Fine];
 
 /// Levels between two looks at the stop flag and the clock (a query-time level costs a
 /// few microseconds).
 const HALT_EVERY: usize = 4;
+
+/// What one proof found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct ProofRun {
+    /// Levels propagated (the solve's iterations).
+    pub levels: u64,
+    /// No passage: proven.
+    pub proven: bool,
+    /// The fewest bins the reachable set held at a level (the coarse proofs; `usize::MAX`
+    /// for the fine one): where a passage is that close to closing, a sharper proof is the
+    /// likelier answer than a plan.
+    pub narrowest: usize,
+}
+
+impl ProofRun {
+    pub(super) fn new(levels: usize, proven: bool, narrowest: usize) -> Self {
+        Self { levels: levels as u64, proven, narrowest }
+    }
+}
 
 /// Proves that one deviation has no passage, reading only the preparation.
 pub(super) struct Prover<'p> {
@@ -49,8 +68,8 @@ pub(super) struct Prover<'p> {
 }
 
 impl Prover<'_> {
-    /// Runs one proof: (levels run, proven).
-    pub(super) fn run(&self, proof: Proof) -> (u64, bool) {
+    /// Runs one proof.
+    pub(super) fn run(&self, proof: Proof) -> ProofRun {
         match proof {
             Proof::Fine => self.fine(),
             _ => self.outer(proof, None),
@@ -64,9 +83,9 @@ impl Prover<'_> {
             if self.halted() {
                 break;
             }
-            let (run, proven) = self.run(proof);
-            levels += run;
-            if proven {
+            let run = self.run(proof);
+            levels += run.levels;
+            if run.proven {
                 return (levels, Some(proof));
             }
         }
@@ -78,20 +97,19 @@ impl Prover<'_> {
         self.stop.load(Ordering::Relaxed) || Instant::now() >= self.search.deadline
     }
 
-    /// The outer propagation; returns its levels and whether it proved infeasibility. A
-    /// query-time one gives up, proving nothing, when the prover is halted.
-    /// With `refined`, bins are also removed where the query-time test at the exact human
-    /// position proves them blocked. That test costs six distance lookups a bin, so (unless
+    /// The outer propagation, and what it found. A query-time one gives up, proving nothing,
+    /// when the prover is halted. With `refined`, bins are also removed where the query-time
+    /// test at the exact human position proves them blocked. That test costs six distance lookups a bin, so (unless
     /// a trace is drawn) it runs only on bins from which the end is still reachable by the
     /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
     /// of a valid plan at s_i lies in both sets, so the proof stays sound.
-    pub(super) fn outer(&self, proof: Proof, mut trace: Option<&mut Vec<OuterLevel>>) -> (u64, bool) {
+    pub(super) fn outer(&self, proof: Proof, mut trace: Option<&mut Vec<OuterLevel>>) -> ProofRun {
         let (deviation, k, prepared) = (self.deviation, self.k, self.prepared);
         let path = deviation.path();
         let length = path.length();
         let x = length * k / BIN_WIDTH * (1.0 + 1e-6);
         if !(x.is_finite() && x < (MAX_LEVELS * 4) as f64) {
-            return (0, false);
+            return ProofRun::new(0, false, usize::MAX);
         }
         let n = (x.ceil() as usize).max(1);
         let ds = length / n as f64;
@@ -137,11 +155,12 @@ impl Prover<'_> {
         }
         if is_empty(r) {
             // The exact start check passed: the masks must agree. Claim nothing if not.
-            return (0, false);
+            return ProofRun::new(0, false, usize::MAX);
         }
+        let mut narrowest = usize::MAX;
         for i in 1..=n {
             if refined && i % HALT_EVERY == 0 && self.halted() {
-                return (i as u64, false);
+                return ProofRun::new(i, false, narrowest);
             }
             let (p, masks, allowed) = at(i);
             r = and(grow1(r), allowed);
@@ -191,9 +210,10 @@ impl Prover<'_> {
                 t.push(OuterLevel { s: if i == n { length } else { i as f64 * ds }, cell: *masks, reach: r });
             }
             if is_empty(r) {
-                return (i as u64, true);
+                return ProofRun::new(i, true, 0);
             }
+            narrowest = narrowest.min(count(r));
         }
-        (n as u64, false)
+        ProofRun::new(n, false, narrowest)
     }
 }
