@@ -191,8 +191,11 @@ impl CollisionChecker {
         let (u, h) = (q.heading(), 0.5 * self.res);
         let (ex, ey) = rect_extents(u, hl, hw);
         // Interiors overlap: a separation below zero (touching is free).
-        self.tiles
-            .for_each_near(self, center, ex + h, ey + h, |c| rect_square_separation(center, u, hl, hw, c, h) >= 0.0)
+        // (A tile the table is separated from holds no cell it overlaps.)
+        let near = |tile: [f64; 2], half: f64| rect_square_separation(center, u, hl, hw, &tile, half) < 0.0;
+        self.tiles.for_each_near_pruned(self, center, ex + h, ey + h, near, |c| {
+            rect_square_separation(center, u, hl, hw, c, h) >= 0.0
+        })
     }
 
     /// The exact distance between the closed disc of radius `r` at `p` and the nearest
@@ -395,7 +398,9 @@ impl CollisionChecker {
         let rate = u.x.abs() + u.y.abs();
         let grow = limit * rate + h;
         let mut best = limit;
-        let free = self.tiles.for_each_near(self, center, ex + grow, ey + grow, |c| {
+        // (A tile beyond `limit` holds no cell that could lower `best`.)
+        let near = |tile: [f64; 2], half: f64| rect_square_inflation_gap(center, u, hl, hw, &tile, half) <= limit;
+        let free = self.tiles.for_each_near_pruned(self, center, ex + grow, ey + grow, near, |c| {
             let gap = rect_square_inflation_gap(center, u, hl, hw, c, h);
             best = best.min(gap);
             gap > self.margin
@@ -452,6 +457,23 @@ impl TileIndex {
         c: Point2<f64>,
         reach_x: f64,
         reach_y: f64,
+        test: impl FnMut(&[f64; 2]) -> bool,
+    ) -> bool {
+        self.for_each_near_pruned(checker, c, reach_x, reach_y, |_, _| true, test)
+    }
+
+    /// [`Self::for_each_near`] over the tiles for which `keep(centre, half side)` holds. A
+    /// tile's square holds its cells' squares, and a separating axis separates a subset at
+    /// least as far, so a tile whose square passes a separation test with room to spare
+    /// holds no cell that fails it: the rotated table's box query reaches into tiles it is
+    /// far from (at 45° more than half the box lies outside the table).
+    fn for_each_near_pruned(
+        &self,
+        checker: &CollisionChecker,
+        c: Point2<f64>,
+        reach_x: f64,
+        reach_y: f64,
+        keep: impl Fn([f64; 2], f64) -> bool,
         mut test: impl FnMut(&[f64; 2]) -> bool,
     ) -> bool {
         let tile_m = TILE as f64 * checker.res;
@@ -468,6 +490,11 @@ impl TileIndex {
             for tx in lo_x..=hi_x {
                 let t = ty * self.tiles_x + tx;
                 let (a, b) = (self.start[t] as usize, self.start[t + 1] as usize);
+                let centre =
+                    [checker.origin.x + (tx as f64 + 0.5) * tile_m, checker.origin.y + (ty as f64 + 0.5) * tile_m];
+                if a == b || !keep(centre, 0.5 * tile_m) {
+                    continue;
+                }
                 for cell in &self.cells[a..b] {
                     if (cell[0] - c.x).abs() <= reach_x && (cell[1] - c.y).abs() <= reach_y && !test(cell) {
                         return false;
