@@ -68,6 +68,17 @@ fn generate_sample_plan_and_render_end_to_end() {
     }
     assert_eq!(plans[6]["status"], "bad_request");
 
+    // A plans file names its map per case: planned again without `--map`, it plans on that
+    // map, not on the built-in floor plan, and gives the same answers.
+    run_ok(&["plan", "--cases", &p("plans.json"), "--out", &p("again.json")]);
+    let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p("again.json")).unwrap()).unwrap();
+    let again = again["cases"].as_array().unwrap();
+    assert_eq!(again.len(), plans.len());
+    for (first, second) in plans.iter().zip(again) {
+        assert_eq!(second["map"], first["map"]);
+        assert_eq!(second["status"], first["status"]);
+    }
+
     for out_name in ["plans.png", "plans.svg"] {
         let out = tandem(&["render", &p("plans.json"), "--out", &p(out_name)]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

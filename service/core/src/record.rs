@@ -265,16 +265,53 @@ pub enum CasesError {
         /// serde's verdict.
         source: serde_json::Error,
     },
+    /// The file names no map of its own and its cases name different ones (or different
+    /// footprints): which one to plan on is the caller's choice (`--map`, `--system`).
+    #[error("{path}: its cases name different {what}s and the file names none: say which")]
+    Mixed {
+        /// The file.
+        path: PathBuf,
+        /// `map` or `system`.
+        what: &'static str,
+    },
 }
 
 impl CasesFile {
-    /// Reads a cases file; each case stays raw until [`CasesFile::specs`].
+    /// Reads a cases file; each case stays raw until [`CasesFile::specs`]. Where the file
+    /// names no map or footprint but its cases do — a plans file (`tandem plan --out`)
+    /// names them per case — the one they all name is the file's, so that planning a plans
+    /// file again never falls back to the built-in floor plan unnoticed.
     ///
     /// # Errors
-    /// [`CasesError`] when the file cannot be read or is no cases file.
+    /// [`CasesError`] when the file cannot be read, is no cases file, or leaves the map or
+    /// footprint open with cases that disagree on it.
     pub fn read(path: &Path) -> Result<Self, CasesError> {
         let text = std::fs::read_to_string(path).map_err(|source| CasesError::Read { path: path.into(), source })?;
-        serde_json::from_str(&text).map_err(|source| CasesError::Format { path: path.into(), source })
+        let mut file: Self =
+            serde_json::from_str(&text).map_err(|source| CasesError::Format { path: path.into(), source })?;
+        let mixed = |what| CasesError::Mixed { path: path.into(), what };
+        if file.map.is_none() {
+            file.map = file.common("map").map_err(|()| mixed("map"))?;
+        }
+        if file.system.is_none() {
+            file.system = file.common("system").map_err(|()| mixed("system"))?;
+        }
+        Ok(file)
+    }
+
+    /// The value of `field` that every case giving it agrees on (None: no case gives one
+    /// that parses); Err: two cases differ.
+    fn common<T: serde::de::DeserializeOwned + PartialEq>(&self, field: &str) -> Result<Option<T>, ()> {
+        let mut found: Option<T> = None;
+        for value in self.cases.iter().filter_map(|case| case.get(field)) {
+            let Ok(value) = T::deserialize(value) else { continue };
+            match &found {
+                Some(known) if *known != value => return Err(()),
+                Some(_) => {}
+                None => found = Some(value),
+            }
+        }
+        Ok(found)
     }
 
     /// Every case, parsed as far as planning needs it; a malformed one is an error message
