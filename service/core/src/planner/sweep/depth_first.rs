@@ -36,8 +36,10 @@ pub(super) const FINE_RESOLUTION: usize = 4;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum Tier {
     /// Every swept bin set in inner plane `plane` of the segment's cells, or its query-time
-    /// bound at the segment's exact human positions above `tau` (bin centres, r = 1).
-    Bound { plane: usize, tau: f64 },
+    /// bound at the segment's exact human positions above `tau` (bin centres, r = 1). The
+    /// search pauses (`IterationBudget`) after `pause` expansions; with `resume`, it goes
+    /// on where the last one paused (same plane).
+    Bound { plane: usize, tau: f64, pause: u64, resume: bool },
     /// As `Bound { plane: 0, tau: 0.0 }`, else an exact motion check with the preparation's
     /// 1 mm checker (the band), on the lattice of `resolution` steps per bin, at most
     /// `checks` of them; with `resume`, it goes on where the last search of this solve
@@ -124,10 +126,11 @@ impl Sweep<'_> {
         // Not borrowed from `self`: the search mutates its buffers while it reads the map.
         let owned = self.prepared.clone();
         let prepared = owned.get();
-        let (plane, tau, exact, budget, r, resume) = match tier {
-            Tier::Bound { plane, tau } => (plane, tau, false, 0, 1, false),
+        let (plane, tau, exact, budget, r, resume, pause) = match tier {
+            Tier::Bound { plane, tau, pause, resume } => (plane, tau, false, 0, 1, resume, pause),
             Tier::Exact { checks, resolution, resume } => {
-                (0, 0.0, true, checks.min(search.max_iterations), resolution.clamp(1, FINE_RESOLUTION), resume)
+                let checks = checks.min(search.max_iterations);
+                (0, 0.0, true, checks, resolution.clamp(1, FINE_RESOLUTION), resume, u64::MAX)
             }
         };
         let grid = Grid::new(r, deviation.theta0());
@@ -184,6 +187,9 @@ impl Sweep<'_> {
             let i = self.bins.len() - 1;
             if i == n {
                 break Ok(());
+            }
+            if expansions >= pause {
+                break Err(NoPlanReason::IterationBudget);
             }
             expansions += 1;
             // (A proof found on the other thread ends it as the deadline would.)
@@ -273,7 +279,7 @@ impl Sweep<'_> {
     /// state of a valid lattice plan lies in its cell's `maybe_free` bins, and a step moves
     /// at most m bins, so G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow_m(G_{i+1}). The search
     /// never enters a state outside (a dead end it would otherwise explore).
-    fn goal_side(&mut self, prepared: &PreparedMap, lv: &Levels) {
+    pub(super) fn goal_side(&mut self, prepared: &PreparedMap, lv: &Levels) {
         let maybe = |p| {
             let (cx, cy) = prepared.cell_of(p);
             prepared.masks(cx, cy).0.maybe_free

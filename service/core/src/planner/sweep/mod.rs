@@ -63,6 +63,14 @@
 //! [`SweepOptions::parallel_proofs`] they run on a second thread instead and whichever side
 //! decides first stops the other. Both give the same answers.
 //!
+//! **What a proof that fails still tells.** A valid plan's bin at each outer level lies in
+//! the backward-controllable part of a query-time proof's reachable sets, proven or not, so
+//! the next proof tests only those bins and the searches never enter a state outside them
+//! (`narrow_goal_side`; `Prover::run_within`). And the query-time search pauses after
+//! `REFINED_PAUSE` expansions for the refined proof (and the sharp one, where the refined
+//! one narrows to `SHARP_FIRST_BINS`): a search that long mostly ends without a plan. A
+//! proof found there reports `reach_s` from the search so far.
+//!
 //! **Following a prediction** ([`Sweep::follow`], the guided planner's second try): the
 //! query-time refinement's depth-first search with each level's candidates taken nearest a
 //! predicted θ̂(s) first, then the band's exact checks within a budget; plans only, never a
@@ -218,6 +226,9 @@ pub struct Sweep<'a> {
     /// Set by the proof thread once it has proven no passage: the band's search stops
     /// (shared with that thread, hence not a plain bool).
     stop: Arc<AtomicBool>,
+    /// The backward-controllable sets per outer level of this solve's last query-time proof
+    /// that proved nothing ([`Prover::run_within`]); empty: none yet.
+    outer_sets: Vec<BinMask>,
 }
 
 /// One level of the outer propagation, for pictures ([`Sweep::outer_trace`]).
@@ -251,6 +262,12 @@ impl Levels {
         if i >= self.n { self.length } else { i as f64 * self.ds }
     }
 }
+
+/// Expansions of the query-time refinement's search before it pauses for the proofs. Of the
+/// soak's 200 deviations (README), 29 of the 31 refined plans took fewer than 2 200
+/// iterations, while 17 of the 42 deviations left to the proofs and the band searched 4 700
+/// to 37 000 in vain first.
+const REFINED_PAUSE: u64 = 4000;
 
 /// Exact steps a band search checks before it pauses for the next proof.
 const BAND_PROBE_CHECKS: u64 = 1000;
@@ -306,6 +323,7 @@ impl<'a> Sweep<'a> {
             deepest: 0,
             preferred: Vec::new(),
             stop: Arc::new(AtomicBool::new(false)),
+            outer_sets: Vec::new(),
         }
     }
 
@@ -315,7 +333,7 @@ impl<'a> Sweep<'a> {
         let mut trace = Vec::new();
         // No deadline: a picture waits for the whole propagation.
         let search = Search::iterations(u64::MAX);
-        self.prover(deviation, &search).outer(Proof::Sharp, Some(&mut trace));
+        self.prover(deviation, &search).outer(Proof::Sharp, Some(&mut trace), None);
         trace
     }
 
@@ -368,7 +386,7 @@ impl<'a> Sweep<'a> {
         self.preferred.clear();
         self.preferred.extend((0..=lv.n).map(|i| guidance.at(lv.s(i))));
         let (mut found, mut out_of_time) = (None, false);
-        match self.refined_plan(deviation, &lv, search, &mut work) {
+        match self.refined_plan(deviation, &lv, search, &mut work, false) {
             Ok(plan) => found = Some(plan),
             Err(end) => out_of_time = end.reason == NoPlanReason::TimeBudget,
         }
@@ -398,32 +416,77 @@ impl<'a> Sweep<'a> {
     /// The query-time refinement: the inner lattice depth first, steps certified by the
     /// masks or the query-time bounds at the margin, then at 0. Ok: the plan (its certified
     /// clearance in `work`). Err: the deepest level reached, and why it ended (the time
-    /// budget ends it at once).
+    /// budget ends it at once; a proof at the pause, in `work.early`, too).
+    ///
+    /// With `pause`, a search that has not found a plan after `REFINED_PAUSE` expansions (of
+    /// both planes) pauses for the proofs ([`Self::early_proofs`]) and, where they prove nothing, goes
+    /// on narrowed by their sets: a search that long usually ends without a plan.
     fn refined_plan(
         &mut self,
         deviation: &Deviation,
         lv: &Levels,
         search: &Search,
         work: &mut Work,
+        pause: bool,
     ) -> Result<Plan, DeadEnd> {
         let margin = self.prepared().safety_margin();
         let wide = self.prepared().options().wide_clearance.max(margin);
         self.reset_bounds(lv);
         let mut deepest = 0;
+        // (Expansions count as iterations; the pause is after that many over both planes.)
+        let paused_at = work.iterations + REFINED_PAUSE;
         for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
-            match self.depth_first(deviation, lv, Tier::Bound { plane, tau: threshold }, search, work) {
-                Ok(()) => {
-                    let robot = self.certified_clearance(lv, threshold, margin, wide, true);
-                    work.min_clearance = robot.min(work.human_clearance);
-                    return Ok(self.plan(deviation, lv));
+            let mut resume = false;
+            loop {
+                let pause =
+                    if pause && work.early.is_none() { paused_at.saturating_sub(work.iterations) } else { u64::MAX };
+                match self.depth_first(
+                    deviation,
+                    lv,
+                    Tier::Bound { plane, tau: threshold, pause, resume },
+                    search,
+                    work,
+                ) {
+                    Ok(()) => {
+                        let robot = self.certified_clearance(lv, threshold, margin, wide, true);
+                        work.min_clearance = robot.min(work.human_clearance);
+                        return Ok(self.plan(deviation, lv));
+                    }
+                    Err(end) if end.reason == NoPlanReason::TimeBudget => {
+                        return Err(DeadEnd { deepest: deepest.max(end.deepest), reason: end.reason });
+                    }
+                    Err(end) if end.reason == NoPlanReason::IterationBudget => {
+                        deepest = deepest.max(end.deepest);
+                        if self.early_proofs(deviation, lv, search, work).proven.is_some() {
+                            return Err(DeadEnd { deepest, reason: NoPlanReason::Undecided });
+                        }
+                        resume = true;
+                    }
+                    Err(end) => {
+                        deepest = deepest.max(end.deepest);
+                        break;
+                    }
                 }
-                Err(end) if end.reason == NoPlanReason::TimeBudget => {
-                    return Err(DeadEnd { deepest: deepest.max(end.deepest), reason: end.reason });
-                }
-                Err(end) => deepest = deepest.max(end.deepest),
             }
         }
         Err(DeadEnd { deepest, reason: NoPlanReason::Undecided })
+    }
+
+    /// The proofs at the refinement's pause: the refined one, and the sharp one too where
+    /// the refined one's set narrows to `SHARP_FIRST_BINS` (as the band would take them
+    /// first); each narrows the searches after it. Kept in `work.early`, so that none runs
+    /// twice in a solve.
+    fn early_proofs(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> EarlyProofs {
+        let refined = self.proof_narrowing(deviation, lv, search, Proof::Refined, work);
+        let mut early = EarlyProofs { refined, sharp: false, proven: refined.proven.then_some(Proof::Refined) };
+        if !refined.proven && self.options.resolve_band && refined.narrowest <= SHARP_FIRST_BINS {
+            early.sharp = true;
+            if self.proof_narrowing(deviation, lv, search, Proof::Sharp, work).proven {
+                early.proven = Some(Proof::Sharp);
+            }
+        }
+        work.early = Some(early);
+        early
     }
 
     /// The answer of one solve, with what it cost.
@@ -511,7 +574,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Outer: proof of infeasibility?
-        let masks = self.prover(deviation, search).outer(Proof::Masks, None);
+        let masks = self.prover(deviation, search).outer(Proof::Masks, None, None);
         work.iterations += masks.levels;
         if masks.proven {
             self.counters.no_passage += 1;
@@ -519,7 +582,7 @@ impl<'a> Sweep<'a> {
         }
 
         // Query-time bounds at the exact human positions, depth first (`depth_first`).
-        match self.refined_plan(deviation, &lv, search, work) {
+        match self.refined_plan(deviation, &lv, search, work, true) {
             Ok(plan) => {
                 self.counters.refined += 1;
                 return PlanOutcome::Found(plan);
@@ -556,12 +619,13 @@ impl<'a> Sweep<'a> {
         work: &mut Work,
     ) -> PlanOutcome {
         self.stop.store(false, Ordering::Relaxed);
-        let raced = if self.options.resolve_band && self.options.parallel_proofs {
+        let early = work.early.and_then(|e| e.proven).map(BandEnd::Proven);
+        let raced = if early.is_none() && self.options.resolve_band && self.options.parallel_proofs {
             self.race(deviation, lv, search, work)
         } else {
             None
         };
-        match raced.unwrap_or_else(|| self.take_turns(deviation, lv, search, work)) {
+        match early.or(raced).unwrap_or_else(|| self.take_turns(deviation, lv, search, work)) {
             BandEnd::Found => {
                 self.counters.band_needed += 1;
                 self.band_plan(deviation, lv, work)
@@ -591,9 +655,12 @@ impl<'a> Sweep<'a> {
         let (stop, prepared) = (Arc::clone(&self.stop), self.prepared.clone());
         let k = self.checker.system().max_turn_rate;
         let prover = Prover { prepared: prepared.get(), deviation, k, search: *search, stop: &stop };
+        // (The proofs taken at the refinement's pause are not taken again.)
+        let done = work.early.map_or(0, |e| 1 + usize::from(e.sharp));
+        let within = self.outer_sets.clone();
         std::thread::scope(|scope| {
             let proofs = std::thread::Builder::new().name("sweep-proofs".into()).spawn_scoped(scope, || {
-                let found = prover.first_proof();
+                let found = prover.first_proof(done, within);
                 if found.1.is_some() {
                     prover.stop.store(true, Ordering::Relaxed);
                 }
@@ -622,8 +689,10 @@ impl<'a> Sweep<'a> {
 
     /// The query-time proofs and the band's search taking turns on this thread.
     fn take_turns(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> BandEnd {
-        let refined = self.prover(deviation, search).run(Proof::Refined);
-        work.iterations += refined.levels;
+        let refined = match work.early {
+            Some(early) => early.refined,
+            None => self.proof_narrowing(deviation, lv, search, Proof::Refined, work),
+        };
         if refined.proven {
             return BandEnd::Proven(Proof::Refined);
         }
@@ -631,7 +700,13 @@ impl<'a> Sweep<'a> {
             return BandEnd::Ended(NoPlanReason::Undecided);
         }
         work.band_used = true;
-        let turns = if refined.narrowest <= SHARP_FIRST_BINS { Turns::SharpFirst } else { Turns::AfterProbe };
+        let turns = if work.early.is_some_and(|e| e.sharp) {
+            Turns::FineOnly
+        } else if refined.narrowest <= SHARP_FIRST_BINS {
+            Turns::SharpFirst
+        } else {
+            Turns::AfterProbe
+        };
         self.band(deviation, lv, search, work, turns)
     }
 
@@ -639,10 +714,8 @@ impl<'a> Sweep<'a> {
     /// steps (most band plans need fewer), then the rest of them, then (where they have no
     /// plan) the finer lattice; the proofs take their `turns` in between.
     fn band(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work, turns: Turns) -> BandEnd {
-        let take_turn = |sweep: &Self, proof: Proof, work: &mut Work| {
-            let run = sweep.prover(deviation, search).run(proof);
-            work.iterations += run.levels;
-            run.proven
+        let take_turn = |sweep: &mut Self, proof: Proof, work: &mut Work| {
+            sweep.proof_narrowing(deviation, lv, search, proof, work).proven
         };
         if turns == Turns::SharpFirst && take_turn(self, Proof::Sharp, work) {
             return BandEnd::Proven(Proof::Sharp);
@@ -671,6 +744,57 @@ impl<'a> Sweep<'a> {
             return BandEnd::Proven(Proof::Fine);
         }
         BandEnd::Ended(ended)
+    }
+
+    /// Runs one query-time proof; where it proves nothing, its sets narrow the searches and
+    /// the proofs after it ([`Self::narrow_goal_side`], [`Prover::run_within`]).
+    fn proof_narrowing(
+        &mut self,
+        deviation: &Deviation,
+        lv: &Levels,
+        search: &Search,
+        proof: Proof,
+        work: &mut Work,
+    ) -> proofs::ProofRun {
+        if proof == Proof::Fine {
+            let run = self.prover(deviation, search).run(proof);
+            work.iterations += run.levels;
+            return run;
+        }
+        let mut sets = Vec::new();
+        let run = self.prover(deviation, search).run_within(proof, &self.outer_sets, &mut sets);
+        work.iterations += run.levels;
+        if !sets.is_empty() {
+            self.narrow_goal_side(lv, &sets);
+            self.outer_sets = sets;
+        }
+        run
+    }
+
+    /// Narrows the depth-first searches' goal side by an outer propagation that proved
+    /// nothing, `controllable` its backward-controllable sets B_j per outer level
+    /// (s_j = j·S/N, N + 1 of them). A valid plan's orientation lies in a bin of B_j at s_j
+    /// and moves less than a bin between outer levels, so at an inner level
+    /// s ∈ [s_j, s_{j+1}] it lies in a bin of grow₁(B_j) ∩ grow₁(B_{j+1}): the searches,
+    /// which only look for plans, need not enter any other state (`tests/tests/sweep.rs`
+    /// checks that the decisions stay the same).
+    fn narrow_goal_side(&mut self, lv: &Levels, controllable: &[BinMask]) {
+        let owned = self.prepared.clone();
+        if self.goal_side.len() != lv.n + 1 {
+            self.goal_side(owned.get(), lv);
+        }
+        let last = controllable.len() - 1;
+        let ds = lv.length / last as f64;
+        for i in 1..=lv.n {
+            let s = lv.s(i);
+            let allowed = if i == lv.n {
+                controllable[last]
+            } else {
+                let j = ((s / ds).floor().max(0.0) as usize).min(last - 1);
+                and(grow1(controllable[j]), grow1(controllable[j + 1]))
+            };
+            self.goal_side[i] = and(self.goal_side[i], allowed);
+        }
     }
 
     /// The plan the band found (in `bins`).
@@ -751,6 +875,7 @@ impl<'a> Sweep<'a> {
             self.seg.push(planes);
         }
         self.goal_side.clear();
+        self.outer_sets.clear();
         Ok(())
     }
 
@@ -898,6 +1023,8 @@ enum Turns {
     AfterProbe,
     /// The sharp proof before the first step, the fine one at the end.
     SharpFirst,
+    /// The fine one at the end (the sharp one ran at the refinement's pause).
+    FineOnly,
 }
 
 /// Where the refined proof's reachable set narrows to this many bins or fewer at some level,
@@ -1111,6 +1238,18 @@ struct Work {
     band_checks: u64,
     /// Exact steps the band has checked (of [`SweepOptions::max_band_checks`]).
     band_edges: u64,
+    /// The proofs taken at the refinement's pause, if it paused.
+    early: Option<EarlyProofs>,
+}
+
+/// The query-time proofs taken where the refinement's search paused (`REFINED_PAUSE`).
+#[derive(Debug, Clone, Copy)]
+struct EarlyProofs {
+    refined: proofs::ProofRun,
+    /// Whether the sharp proof ran too.
+    sharp: bool,
+    /// The proof that decided, if one did.
+    proven: Option<Proof>,
 }
 
 /// The inner levels of a path of `length` at turn rate `k`; `None` when too many.

@@ -72,18 +72,47 @@ impl Prover<'_> {
     pub(super) fn run(&self, proof: Proof) -> ProofRun {
         match proof {
             Proof::Fine => self.fine(),
-            _ => self.outer(proof, None),
+            _ => self.outer(proof, None, None),
         }
     }
 
-    /// The query-time proofs in turn until one proves: (levels run, the one that proved).
-    pub(super) fn first_proof(&self) -> (u64, Option<Proof>) {
+    /// Runs one coarse proof (not `Fine`) within `within` (a bin set per outer level that
+    /// holds every valid plan's bins, from an earlier proof; empty: everywhere) and, where
+    /// it proves nothing but runs to the end, leaves in `sets` the backward-controllable
+    /// part of its reachable sets: B_N = R_N, B_j = R_j ∩ grow₁(B_{j+1}) (else `sets` is
+    /// empty). A valid plan's orientation at s_j lies in a bin of R_j and moves less than a
+    /// bin a level, so it lies in a bin of B_j: the next proof need not test any other, nor
+    /// the band's search enter one ([`super::Sweep::narrow_goal_side`]).
+    pub(super) fn run_within(&self, proof: Proof, within: &[BinMask], sets: &mut Vec<BinMask>) -> ProofRun {
+        sets.clear();
+        let run = self.outer(proof, None, Some((within, &mut *sets)));
+        // (A run that stopped early, or at the start, leaves no set per level.)
+        if run.proven || sets.len() < 2 || sets.len() != run.levels as usize + 1 {
+            sets.clear();
+        }
+        for j in (0..sets.len().saturating_sub(1)).rev() {
+            sets[j] = and(sets[j], grow1(sets[j + 1]));
+        }
+        run
+    }
+
+    /// The query-time proofs in turn, but for the first `done` (taken already), until one
+    /// proves: (levels run, the one that proved). Each coarse one runs within the sets of
+    /// the one before (`within` for the first: those of the proofs taken already).
+    pub(super) fn first_proof(&self, done: usize, mut within: Vec<BinMask>) -> (u64, Option<Proof>) {
         let mut levels = 0;
-        for proof in QUERY_TIME_PROOFS {
+        let mut sets = Vec::new();
+        for proof in QUERY_TIME_PROOFS.into_iter().skip(done) {
             if self.halted() {
                 break;
             }
-            let run = self.run(proof);
+            let run = match proof {
+                Proof::Fine => self.run(proof),
+                _ => self.run_within(proof, &within, &mut sets),
+            };
+            if !sets.is_empty() {
+                std::mem::swap(&mut within, &mut sets);
+            }
             levels += run.levels;
             if run.proven {
                 return (levels, Some(proof));
@@ -102,8 +131,15 @@ impl Prover<'_> {
     /// test at the exact human position proves them blocked. That test costs six distance lookups a bin, so (unless
     /// a trace is drawn) it runs only on bins from which the end is still reachable by the
     /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
-    /// of a valid plan at s_i lies in both sets, so the proof stays sound.
-    pub(super) fn outer(&self, proof: Proof, mut trace: Option<&mut Vec<OuterLevel>>) -> ProofRun {
+    /// of a valid plan at s_i lies in both sets, so the proof stays sound. With `sets` =
+    /// (within, out), each level's set is also restricted to `within`'s (where it has one
+    /// per level: they hold every valid plan's bins) and pushed to `out`.
+    pub(super) fn outer(
+        &self,
+        proof: Proof,
+        mut trace: Option<&mut Vec<OuterLevel>>,
+        sets: Option<(&[BinMask], &mut Vec<BinMask>)>,
+    ) -> ProofRun {
         let (deviation, k, prepared) = (self.deviation, self.k, self.prepared);
         let path = deviation.path();
         let length = path.length();
@@ -138,6 +174,12 @@ impl Prover<'_> {
                 (p, masks, masks.maybe_free)
             }
         };
+        let (within, mut sets) = match sets {
+            Some((within, sets)) => (within, Some(sets)),
+            None => (&[][..], None),
+        };
+        // (Sets of other levels than these cannot restrict them.)
+        let within = if within.len() == n + 1 { within } else { &[] };
         let discs = if refined { prepared.outer_discs() } else { 0 };
         let mut slack = vec![f64::NEG_INFINITY; BINS * discs];
         let mut tested = vec![0usize; BINS * discs];
@@ -150,8 +192,14 @@ impl Prover<'_> {
         let (b0, _) = bin_of(deviation.theta0());
         let (_, masks, allowed) = at(0);
         let mut r = and(single(b0), allowed);
+        if let Some(w) = within.first() {
+            r = and(r, *w);
+        }
         if let Some(t) = trace.as_deref_mut() {
             t.push(OuterLevel { s: 0.0, cell: *masks, reach: r });
+        }
+        if let Some(sets) = sets.as_deref_mut() {
+            sets.push(r);
         }
         if is_empty(r) {
             // The exact start check passed: the masks must agree. Claim nothing if not.
@@ -164,6 +212,9 @@ impl Prover<'_> {
             }
             let (p, masks, allowed) = at(i);
             r = and(grow1(r), allowed);
+            if let Some(w) = within.get(i) {
+                r = and(r, *w);
+            }
             if refined {
                 // A disc tested at level j with slack L cannot block while the human has
                 // moved less than L since (at most ds a level): no need to test it again.
@@ -208,6 +259,9 @@ impl Prover<'_> {
             }
             if let Some(t) = trace.as_deref_mut() {
                 t.push(OuterLevel { s: if i == n { length } else { i as f64 * ds }, cell: *masks, reach: r });
+            }
+            if let Some(sets) = sets.as_deref_mut() {
+                sets.push(r);
             }
             if is_empty(r) {
                 return ProofRun::new(i, true, 0);
