@@ -78,6 +78,15 @@ fn generate_sample_plan_and_render_end_to_end() {
         assert_eq!(second["map"], first["map"]);
         assert_eq!(second["status"], first["status"]);
     }
+    // Cases that name different maps, in a file that names none: which one is the user's
+    // choice, not a guess.
+    let mut mixed = serde_json::json!({"cases": [plans[0].clone(), plans[1].clone()]});
+    mixed["cases"][1]["map"] = serde_json::json!("generated:seed=9");
+    std::fs::write(p("mixed.json"), mixed.to_string()).unwrap();
+    let out = tandem(&["plan", "--cases", &p("mixed.json")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("different maps"));
+    run_ok(&["plan", "--cases", &p("mixed.json"), "--map", &p("office.yaml")]);
 
     for out_name in ["plans.png", "plans.svg"] {
         let out = tandem(&["render", &p("plans.json"), "--out", &p(out_name)]);

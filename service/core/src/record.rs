@@ -244,6 +244,9 @@ pub struct CasesFile {
     pub seed: Option<u64>,
     /// The deviation events, each a JSON object with `theta0` and `human_path`.
     pub cases: Vec<serde_json::Value>,
+    /// Where it was read from, for errors (empty for a file made in memory).
+    #[serde(skip)]
+    pub source: PathBuf,
 }
 
 /// A cases file that cannot be read.
@@ -267,7 +270,7 @@ pub enum CasesError {
     },
     /// The file names no map of its own and its cases name different ones (or different
     /// footprints): which one to plan on is the caller's choice (`--map`, `--system`).
-    #[error("{path}: its cases name different {what}s and the file names none: say which")]
+    #[error("{path}: its cases name different {what}s and the file names none: choose one (--{what})")]
     Mixed {
         /// The file.
         path: PathBuf,
@@ -277,36 +280,52 @@ pub enum CasesError {
 }
 
 impl CasesFile {
-    /// Reads a cases file; each case stays raw until [`CasesFile::specs`]. Where the file
-    /// names no map or footprint but its cases do — a plans file (`tandem plan --out`)
-    /// names them per case — the one they all name is the file's, so that planning a plans
-    /// file again never falls back to the built-in floor plan unnoticed.
+    /// Reads a cases file; each case stays raw until [`CasesFile::specs`].
     ///
     /// # Errors
-    /// [`CasesError`] when the file cannot be read, is no cases file, or leaves the map or
-    /// footprint open with cases that disagree on it.
+    /// [`CasesError`] when the file cannot be read or is no cases file.
     pub fn read(path: &Path) -> Result<Self, CasesError> {
         let text = std::fs::read_to_string(path).map_err(|source| CasesError::Read { path: path.into(), source })?;
         let mut file: Self =
             serde_json::from_str(&text).map_err(|source| CasesError::Format { path: path.into(), source })?;
-        let mixed = |what| CasesError::Mixed { path: path.into(), what };
-        if file.map.is_none() {
-            file.map = file.common("map").map_err(|()| mixed("map"))?;
-        }
-        if file.system.is_none() {
-            file.system = file.common("system").map_err(|()| mixed("system"))?;
-        }
+        file.source = path.into();
         Ok(file)
     }
 
+    /// The map the cases belong to: the file's own, else the one its cases all name (a
+    /// plans file, `tandem plan --out`, names it per case), so that planning a plans file
+    /// again never falls back to the built-in floor plan unnoticed.
+    ///
+    /// # Errors
+    /// [`CasesError::Mixed`] when the file names none and its cases name different ones.
+    pub fn map_named(&self) -> Result<Option<String>, CasesError> {
+        match &self.map {
+            Some(map) => Ok(Some(map.clone())),
+            None => self.common("map"),
+        }
+    }
+
+    /// The footprint the cases belong to, found as [`CasesFile::map_named`] finds the map.
+    ///
+    /// # Errors
+    /// [`CasesError::Mixed`] when the file names none and its cases name different ones.
+    pub fn system_named(&self) -> Result<Option<SystemParams>, CasesError> {
+        match self.system {
+            Some(system) => Ok(Some(system)),
+            None => self.common("system"),
+        }
+    }
+
     /// The value of `field` that every case giving it agrees on (None: no case gives one
-    /// that parses); Err: two cases differ.
-    fn common<T: serde::de::DeserializeOwned + PartialEq>(&self, field: &str) -> Result<Option<T>, ()> {
+    /// that parses).
+    fn common<T: serde::de::DeserializeOwned + PartialEq>(&self, field: &'static str) -> Result<Option<T>, CasesError> {
         let mut found: Option<T> = None;
         for value in self.cases.iter().filter_map(|case| case.get(field)) {
             let Ok(value) = T::deserialize(value) else { continue };
             match &found {
-                Some(known) if *known != value => return Err(()),
+                Some(known) if *known != value => {
+                    return Err(CasesError::Mixed { path: self.source.clone(), what: field });
+                }
                 Some(_) => {}
                 None => found = Some(value),
             }

@@ -39,6 +39,7 @@ pub fn run(args: CasesArgs) -> Result<ExitCode> {
         system: Some(system),
         seed: Some(args.seed),
         cases: cases.iter().map(serde_json::to_value).collect::<Result<_, _>>()?,
+        source: Default::default(),
     };
     write_json(&file, args.out.as_deref())?;
     if let Some(out) = &args.out {
