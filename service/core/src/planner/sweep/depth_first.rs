@@ -22,7 +22,7 @@ use super::{Levels, Sweep, Work};
 use crate::collision::{MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::planner::{NoPlanReason, Search};
-use crate::prepared::{BIN_WIDTH, BINS, PreparedMap};
+use crate::prepared::{BIN_WIDTH, BINS};
 use crate::system::wrap_angle;
 use nalgebra::Point2;
 use std::f64::consts::{PI, TAU};
@@ -139,9 +139,7 @@ impl Sweep<'_> {
         let n = lv.n;
         let states = grid.states();
         let words = states / 64;
-        if self.goal_side.len() != n + 1 {
-            self.goal_side(prepared, lv);
-        }
+        self.goal_side(lv);
         if self.spans.len() != n {
             self.spans(deviation.path(), lv);
         }
@@ -278,8 +276,14 @@ impl Sweep<'_> {
     /// The lattice states from which level n may still be reached, by the outer masks: a
     /// state of a valid lattice plan lies in its cell's `maybe_free` bins, and a step moves
     /// at most m bins, so G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow_m(G_{i+1}). The search
-    /// never enters a state outside (a dead end it would otherwise explore).
-    pub(super) fn goal_side(&mut self, prepared: &PreparedMap, lv: &Levels) {
+    /// never enters a state outside (a dead end it would otherwise explore). Computed once
+    /// a solve, when a search or a proof's narrowing first needs it.
+    pub(super) fn goal_side(&mut self, lv: &Levels) {
+        if self.goal_side.len() == lv.n + 1 {
+            return;
+        }
+        let owned = self.prepared.clone();
+        let prepared = owned.get();
         let maybe = |p| {
             let (cx, cy) = prepared.cell_of(p);
             prepared.masks(cx, cy).0.maybe_free

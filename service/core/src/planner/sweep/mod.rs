@@ -66,7 +66,7 @@
 //! **What a proof that fails still tells.** A valid plan's bin at each outer level lies in
 //! the backward-controllable part of a query-time proof's reachable sets, proven or not, so
 //! the next proof tests only those bins and the searches never enter a state outside them
-//! (`narrow_goal_side`; `Prover::run_within`). And the query-time search pauses after
+//! (`narrow_goal_side`; `Prover::run`). And the query-time search pauses after
 //! `REFINED_PAUSE` expansions for the refined proof (and the sharp one, where the refined
 //! one narrows to `SHARP_FIRST_BINS`): a search that long mostly ends without a plan. A
 //! proof found there reports `reach_s` from the search so far.
@@ -227,7 +227,7 @@ pub struct Sweep<'a> {
     /// (shared with that thread, hence not a plain bool).
     stop: Arc<AtomicBool>,
     /// The backward-controllable sets per outer level of this solve's last query-time proof
-    /// that proved nothing ([`Prover::run_within`]); empty: none yet.
+    /// that proved nothing ([`Prover::run`]); empty: none yet.
     outer_sets: Vec<BinMask>,
 }
 
@@ -418,16 +418,17 @@ impl<'a> Sweep<'a> {
     /// clearance in `work`). Err: the deepest level reached, and why it ended (the time
     /// budget ends it at once; a proof at the pause, in `work.early`, too).
     ///
-    /// With `pause`, a search that has not found a plan after `REFINED_PAUSE` expansions (of
-    /// both planes) pauses for the proofs ([`Self::early_proofs`]) and, where they prove nothing, goes
-    /// on narrowed by their sets: a search that long usually ends without a plan.
+    /// With `pausing`, a search that has not found a plan after `REFINED_PAUSE` expansions
+    /// (of both planes) pauses for the proofs ([`Self::early_proofs`]) and, where they prove
+    /// nothing, goes on narrowed by their sets: a search that long usually ends without a
+    /// plan.
     fn refined_plan(
         &mut self,
         deviation: &Deviation,
         lv: &Levels,
         search: &Search,
         work: &mut Work,
-        pause: bool,
+        pausing: bool,
     ) -> Result<Plan, DeadEnd> {
         let margin = self.prepared().safety_margin();
         let wide = self.prepared().options().wide_clearance.max(margin);
@@ -439,7 +440,7 @@ impl<'a> Sweep<'a> {
             let mut resume = false;
             loop {
                 let pause =
-                    if pause && work.early.is_none() { paused_at.saturating_sub(work.iterations) } else { u64::MAX };
+                    if pausing && work.early.is_none() { paused_at.saturating_sub(work.iterations) } else { u64::MAX };
                 match self.depth_first(
                     deviation,
                     lv,
@@ -747,7 +748,7 @@ impl<'a> Sweep<'a> {
     }
 
     /// Runs one query-time proof; where it proves nothing, its sets narrow the searches and
-    /// the proofs after it ([`Self::narrow_goal_side`], [`Prover::run_within`]).
+    /// the proofs after it ([`Self::narrow_goal_side`], [`Prover::run`]).
     fn proof_narrowing(
         &mut self,
         deviation: &Deviation,
@@ -756,13 +757,8 @@ impl<'a> Sweep<'a> {
         proof: Proof,
         work: &mut Work,
     ) -> proofs::ProofRun {
-        if proof == Proof::Fine {
-            let run = self.prover(deviation, search).run(proof);
-            work.iterations += run.levels;
-            return run;
-        }
         let mut sets = Vec::new();
-        let run = self.prover(deviation, search).run_within(proof, &self.outer_sets, &mut sets);
+        let run = self.prover(deviation, search).run(proof, &self.outer_sets, &mut sets);
         work.iterations += run.levels;
         if !sets.is_empty() {
             self.narrow_goal_side(lv, &sets);
@@ -779,10 +775,7 @@ impl<'a> Sweep<'a> {
     /// which only look for plans, need not enter any other state (`tests/tests/sweep.rs`
     /// checks that the decisions stay the same).
     fn narrow_goal_side(&mut self, lv: &Levels, controllable: &[BinMask]) {
-        let owned = self.prepared.clone();
-        if self.goal_side.len() != lv.n + 1 {
-            self.goal_side(owned.get(), lv);
-        }
+        self.goal_side(lv);
         let last = controllable.len() - 1;
         let ds = lv.length / last as f64;
         for i in 1..=lv.n {

@@ -68,23 +68,19 @@ pub(super) struct Prover<'p> {
 }
 
 impl Prover<'_> {
-    /// Runs one proof.
-    pub(super) fn run(&self, proof: Proof) -> ProofRun {
-        match proof {
-            Proof::Fine => self.fine(),
-            _ => self.outer(proof, None, None),
-        }
-    }
-
-    /// Runs one coarse proof (not `Fine`) within `within` (a bin set per outer level that
-    /// holds every valid plan's bins, from an earlier proof; empty: everywhere) and, where
-    /// it proves nothing but runs to the end, leaves in `sets` the backward-controllable
-    /// part of its reachable sets: B_N = R_N, B_j = R_j ∩ grow₁(B_{j+1}) (else `sets` is
-    /// empty). A valid plan's orientation at s_j lies in a bin of R_j and moves less than a
-    /// bin a level, so it lies in a bin of B_j: the next proof need not test any other, nor
-    /// the band's search enter one ([`super::Sweep::narrow_goal_side`]).
-    pub(super) fn run_within(&self, proof: Proof, within: &[BinMask], sets: &mut Vec<BinMask>) -> ProofRun {
+    /// Runs one proof. A coarse one (not `Fine`, whose lattice is finer) runs within
+    /// `within` (a bin set per outer level that holds every valid plan's bins, from an
+    /// earlier proof; empty: everywhere) and, where it proves nothing but runs to the end,
+    /// leaves in `sets` the backward-controllable part of its reachable sets: B_N = R_N,
+    /// B_j = R_j ∩ grow₁(B_{j+1}) (else `sets` is empty). A valid plan's orientation at s_j
+    /// lies in a bin of R_j and moves less than a bin a level, so it lies in a bin of B_j:
+    /// the next proof need not test any other, nor the searches enter one
+    /// ([`super::Sweep::narrow_goal_side`]).
+    pub(super) fn run(&self, proof: Proof, within: &[BinMask], sets: &mut Vec<BinMask>) -> ProofRun {
         sets.clear();
+        if proof == Proof::Fine {
+            return self.fine();
+        }
         let run = self.outer(proof, None, Some((within, &mut *sets)));
         // (A run that stopped early, or at the start, leaves no set per level.)
         if run.proven || sets.len() < 2 || sets.len() != run.levels as usize + 1 {
@@ -106,10 +102,7 @@ impl Prover<'_> {
             if self.halted() {
                 break;
             }
-            let run = match proof {
-                Proof::Fine => self.run(proof),
-                _ => self.run_within(proof, &within, &mut sets),
-            };
+            let run = self.run(proof, &within, &mut sets);
             if !sets.is_empty() {
                 std::mem::swap(&mut within, &mut sets);
             }
