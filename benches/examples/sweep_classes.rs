@@ -16,7 +16,8 @@
 //! `OUTCOMES`); `SECS` (default 5) or `ITERS` (passes over the class) bound the loop;
 //! `OUTCOMES` set: each chosen deviation's status, band checks and time first;
 //! `PROOFS=parallel`: the query-time proofs on a second thread (`SweepOptions::parallel_proofs`;
-//! callgrind's `--toggle-collect` then counts only the calling thread's share).
+//! callgrind's `--toggle-collect` then counts only the calling thread's share);
+//! `OBJECTIVE=rotation`: the least-rotation plans (`SweepOptions::objective`).
 //! `TANDEM_BENCH_MAP` picks another map, `CASES` a cases file's deviations on it (e.g. a soak's
 //! slowest) instead of the bench's.
 
@@ -24,7 +25,7 @@ use std::time::{Duration, Instant};
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::deviation::Deviation;
-use tandem_core::planner::sweep::{Sweep, SweepCounters, SweepOptions};
+use tandem_core::planner::sweep::{Objective, Sweep, SweepCounters, SweepOptions};
 use tandem_core::planner::{PlanOutcome, PlanResult, Search};
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::CasesFile;
@@ -54,7 +55,9 @@ fn main() -> Result<(), Error> {
         }
     };
     let parallel_proofs = env("PROOFS").as_deref() == Some("parallel");
-    let mut sweep = Sweep::new(&checker, &prepared, SweepOptions { parallel_proofs, ..SweepOptions::default() })?;
+    let objective = env("OBJECTIVE").map(|o| o.parse::<Objective>()).transpose()?.unwrap_or_default();
+    let mut sweep =
+        Sweep::new(&checker, &prepared, SweepOptions { parallel_proofs, objective, ..SweepOptions::default() })?;
     // Generous, so that no solve ends on the clock under valgrind (~50× slower): the band's
     // own check budget bounds it, and instruction counts stay deterministic.
     let search = || Search::within(Duration::from_secs(10));

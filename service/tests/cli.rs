@@ -34,6 +34,20 @@ fn bad_input_on_the_command_line_is_a_bad_request_plan() {
 }
 
 #[test]
+fn the_sweep_plans_for_the_objective_asked_and_refuses_it_for_other_planners() {
+    let safest = json(&tandem(&["plan", "--planner", "sweep"]));
+    let least = json(&tandem(&["plan", "--planner", "sweep", "--objective", "rotation"]));
+    assert_eq!((&safest["status"], &least["status"]), (&"ok".into(), &"ok".into()));
+    let rotation = |plan: &serde_json::Value| plan["stats"]["total_rotation"].as_f64().unwrap();
+    assert!(rotation(&least) <= rotation(&safest) + 1e-9, "{} > {}", rotation(&least), rotation(&safest));
+    let out = tandem(&["plan", "--planner", "rrt", "--objective", "rotation"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--planner sweep"));
+    let out = tandem(&["plan", "--planner", "sweep", "--objective", "shortest"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("clearance or rotation"));
+}
+
+#[test]
 fn a_missing_map_is_an_error_naming_the_file() {
     let out = tandem(&["plan", "--map", "/nonexistent/office.yaml"]);
     assert_eq!(out.status.code(), Some(2));

@@ -11,8 +11,8 @@ use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::deviation::Deviation;
 use tandem_core::map::{CellState, Map};
 use tandem_core::planner::{
-    AnyPlanner, Lattice, LatticeOptions, PlanOutcome, PlanResult, PlannerConfig, Rrt, RrtOptions, Search, Sweep,
-    SweepError, SweepOptions,
+    AnyPlanner, Lattice, LatticeOptions, Objective, PlanOutcome, PlanResult, PlannerConfig, Rrt, RrtOptions, Search,
+    Sweep, SweepError, SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::system::SystemParams;
@@ -152,6 +152,35 @@ fn proofs_racing_the_band_answer_as_taking_turns() {
     let counters = turns.counters();
     assert!(counters.band_found > 0 && counters.refined_no_passage > 0, "nothing raced: {counters:?}");
     assert_eq!(racing.counters(), counters);
+}
+
+/// The least-rotation objective decides every deviation as the default one does (same
+/// status), its plans are valid, never turn more in all than the safest plan, keep the
+/// margin wherever the safest plan does, and some turn less (the wide plane is not
+/// preferred, and the least is exact where the default's walk is lazy).
+#[test]
+fn least_rotation_plans_turn_no_more_than_the_safest_and_stay_valid() {
+    let map = tandem_core::map::generate::generate(2, &Default::default()).unwrap();
+    let checker = checker(&map);
+    let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+    let sweep =
+        |objective| Sweep::new(&checker, &prepared, SweepOptions { objective, ..SweepOptions::default() }).unwrap();
+    let (mut safest, mut least) = (sweep(Objective::Clearance), sweep(Objective::Rotation));
+    let options = SamplingOptions { starts_per_window: 20, ..Default::default() };
+    let mut turned_less = 0;
+    for (i, case) in sample_cases(&map, &checker, 300, 3, &options).unwrap().iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let (a, b) = (safest.solve(&dev, &Search::iterations(20_000)), least.solve(&dev, &Search::iterations(20_000)));
+        assert_eq!(a.status(), b.status(), "case {i}");
+        assert_valid(&map, &dev, &b, &format!("least rotation, case {i}"));
+        let (Some(ra), Some(rb)) = (a.stats.total_rotation, b.stats.total_rotation) else { continue };
+        assert!(rb <= ra + 1e-9, "case {i}: least rotation {rb} > the safest plan's {ra}");
+        turned_less += usize::from(rb < ra - 1e-9);
+        if a.stats.below_margin == Some(false) {
+            assert_eq!(b.stats.below_margin, Some(false), "case {i}: the margin was kept by the safest plan only");
+        }
+    }
+    assert!(turned_less > 0, "no plan turned less");
 }
 
 /// An empty 20 × 10 m room with a wall across x ∈ [10, 10.5].

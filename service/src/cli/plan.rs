@@ -14,7 +14,8 @@ use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
 use tandem_core::planner::{
-    AnyPlanner, DEFAULT_MAX_ITERATIONS, GuidedOptions, PlannerConfig, Predictor, RrtOptions, Search,
+    AnyPlanner, DEFAULT_MAX_ITERATIONS, GuidedOptions, Objective, PlannerConfig, Predictor, RrtOptions, Search,
+    SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CasesFile, MapRef, PlanRecord, PlansFile};
@@ -45,6 +46,10 @@ pub struct PlanArgs {
     /// GuidanceNet model directory for `--planner guided` (default: the shipped model).
     #[arg(long)]
     model: Option<PathBuf>,
+    /// What the sweep's plan is best at: clearance (the safest, then little rotation) or
+    /// rotation (the least total rotation, keeping the margin where a plan can); sweep only.
+    #[arg(long)]
+    objective: Option<Objective>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Time budget per deviation (ms); the lattice ignores it.
@@ -101,11 +106,17 @@ impl Job {
 }
 
 pub fn run(args: PlanArgs) -> Result<ExitCode> {
+    if args.objective.is_some() && args.planner != Planner::Sweep {
+        bail!("--objective chooses among the sweep's plans: use it with --planner sweep");
+    }
     let job = Job {
         config: match PlannerConfig::default_for(args.planner) {
             PlannerConfig::Rrt(o) => PlannerConfig::Rrt(RrtOptions { step: args.rrt_step, ..o }),
             PlannerConfig::Guided(o) => {
                 PlannerConfig::Guided(GuidedOptions { rrt: RrtOptions { step: args.rrt_step, ..o.rrt }, ..o })
+            }
+            PlannerConfig::Sweep(o) => {
+                PlannerConfig::Sweep(SweepOptions { objective: args.objective.unwrap_or_default(), ..o })
             }
             other => other,
         },

@@ -9,7 +9,7 @@ use std::time::Duration;
 use tandem::daemon::{DaemonOptions, serve};
 use tandem::guidance::NetPredictor;
 use tandem_core::Planner;
-use tandem_core::planner::{Predictor, SweepOptions};
+use tandem_core::planner::{Objective, Predictor, SweepOptions};
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::MapRef;
 
@@ -47,6 +47,10 @@ pub struct ServeArgs {
     /// answers; faster where idle cores wake at once, slower on a VM whose do not: README).
     #[arg(long)]
     parallel_proofs: bool,
+    /// What the sweep's plans are best at: clearance (the safest, then little rotation) or
+    /// rotation (the least total rotation, keeping the margin where a plan can).
+    #[arg(long, default_value_t = Objective::Clearance)]
+    objective: Objective,
     /// Planner for requests that leave the choice to the service.
     #[arg(long, default_value_t = DaemonOptions::default().default_planner)]
     default_planner: Planner,
@@ -71,7 +75,11 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
         workers: args.workers,
         default_planner: args.default_planner,
         realtime: args.realtime.then_some(tandem_client::realtime::SERVICE_PRIORITY),
-        sweep: SweepOptions { parallel_proofs: args.parallel_proofs, ..SweepOptions::default() },
+        sweep: SweepOptions {
+            parallel_proofs: args.parallel_proofs,
+            objective: args.objective,
+            ..SweepOptions::default()
+        },
         ..Default::default()
     };
     if options.default_planner == Planner::Lattice {

@@ -15,7 +15,7 @@ pub mod sweep;
 pub use guided::{Guided, GuidedOptions, Predictor};
 pub use lattice::{Lattice, LatticeOptions};
 pub use rrt::{Rrt, RrtOptions};
-pub use sweep::{OuterLevel, Sweep, SweepError, SweepOptions};
+pub use sweep::{Objective, OuterLevel, Sweep, SweepError, SweepOptions};
 
 use crate::collision::{CollisionChecker, MotionChecker, State};
 use crate::deviation::Deviation;

@@ -102,6 +102,7 @@ use tandem_types::Planner;
 pub(crate) mod bins;
 mod depth_first;
 mod fine_proof;
+mod least_rotation;
 mod proofs;
 
 use bins::*;
@@ -123,11 +124,54 @@ pub struct SweepOptions {
     /// late — this project's 2-core one starts such a thread 0.07–4.6 ms after it is
     /// spawned — it made the loaded service's tail worse (README, "Soak").
     pub parallel_proofs: bool,
+    /// What a plan the masks certify is best at.
+    pub objective: Objective,
 }
 
 impl Default for SweepOptions {
     fn default() -> Self {
-        Self { resolve_band: true, max_band_checks: 20_000, parallel_proofs: false }
+        Self { resolve_band: true, max_band_checks: 20_000, parallel_proofs: false, objective: Objective::Clearance }
+    }
+}
+
+/// What the sweep's plan is best at, among the plans its masks certify (a plan the query-time
+/// search or the band finds is the first it meets, least rotation first, either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// The safest: the widest clearance plane that holds a plan (10 cm, the margin, 0), then
+    /// little rotation (a lazy walk: keep the bin while that still reaches S, else turn the
+    /// least; cheap, not always the least).
+    #[default]
+    Clearance,
+    /// The least total rotation, keeping the margin where a plan that does exists (the
+    /// margin plane, then 0; the wide plane is not preferred): exact on the inner lattice,
+    /// a few tens of microseconds more per plan.
+    Rotation,
+}
+
+impl Objective {
+    /// Every objective, by its name.
+    pub const ALL: [(Objective, &'static str); 2] =
+        [(Objective::Clearance, "clearance"), (Objective::Rotation, "rotation")];
+}
+
+impl std::fmt::Display for Objective {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = Self::ALL.iter().find(|(o, _)| o == self).map_or("?", |(_, name)| name);
+        f.write_str(name)
+    }
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .iter()
+            .find(|(_, name)| *name == s)
+            .map(|(o, _)| *o)
+            .ok_or_else(|| format!("unknown objective `{s}`: clearance or rotation"))
     }
 }
 
@@ -207,6 +251,9 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
+    /// Per level and bin: the least rotation (bins) still needed to reach S
+    /// ([`Objective::Rotation`]).
+    to_go: Vec<[i16; BINS]>,
     /// Depth-first search: states entered per level, the next step to try per level on the
     /// current path, and (band) each state's clearance under the 1 mm checker (negative:
     /// blocked).
@@ -315,6 +362,7 @@ impl<'a> Sweep<'a> {
             clb_stay: BoundCache::default(),
             reach: Vec::new(),
             bins: Vec::new(),
+            to_go: Vec::new(),
             visited: Vec::new(),
             cursor: Vec::new(),
             goal_side: Vec::new(),
@@ -555,7 +603,11 @@ impl<'a> Sweep<'a> {
         let margin = self.prepared().safety_margin();
         let wide = self.prepared().options().wide_clearance.max(margin);
         let mut reach_s = 0.0;
-        for (plane, threshold) in [(2usize, wide), (1, margin), (0, 0.0)] {
+        let planes: &[(usize, f64)] = match self.options.objective {
+            Objective::Clearance => &[(2, wide), (1, margin), (0, 0.0)],
+            Objective::Rotation => &[(1, margin), (0, 0.0)],
+        };
+        for &(plane, threshold) in planes {
             let reached = self.forward(plane, &lv);
             work.iterations += reached as u64;
             if reached == lv.n {
@@ -905,14 +957,23 @@ impl<'a> Sweep<'a> {
         lv.n
     }
 
-    /// From the forward sets of `plane`: the controllable states, then a greedy walk from the
-    /// start that keeps its bin whenever that still reaches S. Fills `bins`.
+    /// From the forward sets of `plane`: the controllable states, then the walk the
+    /// objective asks for. Fills `bins`.
     fn extract(&mut self, lv: &Levels, plane: usize) {
         // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
         for i in (1..lv.n).rev() {
             let back = dilate_within(self.reach[i + 1], lv.m, self.seg[i][plane]);
             self.reach[i] = and(self.reach[i], back);
         }
+        match self.options.objective {
+            Objective::Clearance => self.lazy_walk(lv, plane),
+            Objective::Rotation => self.least_rotation_walk(lv, plane),
+        }
+    }
+
+    /// A greedy walk from the start through the controllable sets that keeps its bin
+    /// whenever that still reaches S, and otherwise turns the least.
+    fn lazy_walk(&mut self, lv: &Levels, plane: usize) {
         self.bins.clear();
         self.bins.push(lv.b0);
         // Level 1: the start's successors, nearest to θ0 first.
