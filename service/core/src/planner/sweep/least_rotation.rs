@@ -9,8 +9,8 @@
 //! steps b → b' of |b' − b| + D_{i+1}(b'); then forwards from θ0 along the steps that
 //! achieve it. A level is `m` unit relaxations of 256 saturating lanes (a step of t bins is
 //! t unit moves through certified bins), which the compiler vectorises. Per masks-certified
-//! solve of the bench's willow deviations (callgrind): 463 000 instructions in all, against
-//! 168 000 with the lazy walk and 1.13 M with a relaxation per reachable state and step.
+//! solve of the bench's willow deviations (callgrind): 447 000 instructions in all, against
+//! 170 000 with the lazy walk and 1.13 M with a relaxation per reachable state and step.
 
 use super::bins::*;
 use super::{Levels, Sweep, start_set};
@@ -23,7 +23,7 @@ const UNREACHABLE: i16 = i16::MAX;
 
 impl Sweep<'_> {
     /// Fills `bins` with the states of least total rotation from θ0 to S over `plane`'s
-    /// certified steps; the forward sets in `reach` must have reached S. Ties keep the bin,
+    /// certified steps (the forward pass must have reached S through them). Ties keep the bin,
     /// then turn up before down, so the answer is deterministic.
     pub(super) fn least_rotation_walk(&mut self, lv: &Levels, plane: usize) {
         let n = lv.n;
@@ -64,6 +64,8 @@ impl Sweep<'_> {
                 best = (total(j, b), b);
             }
         }
+        // (The forward sets reached S through these same steps, so some start reaches it.)
+        debug_assert!(best.0.is_finite(), "no least-rotation start although S was reached");
         self.bins.push(best.1);
         for i in 1..n {
             let (here, seg, next) = (self.bins[i], self.seg[i][plane], &self.to_go[i + 1]);

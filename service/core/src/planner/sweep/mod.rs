@@ -146,7 +146,7 @@ pub enum Objective {
     Clearance,
     /// The least total rotation, keeping the margin where a plan that does exists (the
     /// margin plane, then 0; the wide plane is not preferred): exact on the inner lattice,
-    /// a few tens of microseconds more per plan.
+    /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.17 M).
     Rotation,
 }
 
@@ -957,23 +957,23 @@ impl<'a> Sweep<'a> {
         lv.n
     }
 
-    /// From the forward sets of `plane`: the controllable states, then the walk the
-    /// objective asks for. Fills `bins`.
+    /// The plan the objective asks for, from the forward sets of `plane` that reached S.
+    /// Fills `bins`.
     fn extract(&mut self, lv: &Levels, plane: usize) {
-        // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
-        for i in (1..lv.n).rev() {
-            let back = dilate_within(self.reach[i + 1], lv.m, self.seg[i][plane]);
-            self.reach[i] = and(self.reach[i], back);
-        }
         match self.options.objective {
             Objective::Clearance => self.lazy_walk(lv, plane),
             Objective::Rotation => self.least_rotation_walk(lv, plane),
         }
     }
 
-    /// A greedy walk from the start through the controllable sets that keeps its bin
-    /// whenever that still reaches S, and otherwise turns the least.
+    /// The controllable states, then a greedy walk from the start through them that keeps
+    /// its bin whenever that still reaches S, and otherwise turns the least.
     fn lazy_walk(&mut self, lv: &Levels, plane: usize) {
+        // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
+        for i in (1..lv.n).rev() {
+            let back = dilate_within(self.reach[i + 1], lv.m, self.seg[i][plane]);
+            self.reach[i] = and(self.reach[i], back);
+        }
         self.bins.clear();
         self.bins.push(lv.b0);
         // Level 1: the start's successors, nearest to θ0 first.
