@@ -251,9 +251,12 @@ impl CollisionChecker {
         }
         let h = 0.5 * self.res;
         let (ex, ey) = rect_extents(u, hl, hw);
-        // Squares beyond the reach are `limit` away or more on the x or y axis.
+        // Squares beyond the reach are `limit` away or more on the x or y axis, and so are
+        // those of a tile whose square is (a square's gap on an axis is at least that of a
+        // square holding it): a rotated table's box reaches into tiles it is far from.
         let mut best = limit;
-        self.tiles.for_each_near(self, center, ex + h + limit, ey + h + limit, |c| {
+        let near = |tile: [f64; 2], half: f64| rect_square_separation(center, u, hl, hw, &tile, half) < limit;
+        self.tiles.for_each_near_pruned(self, center, ex + h + limit, ey + h + limit, near, |c| {
             // The largest separating-axis gap: at most the Euclidean distance.
             best = best.min(rect_square_separation(center, u, hl, hw, c, h));
             best >= 0.0
