@@ -9,7 +9,7 @@
 //! steps b → b' of |b' − b| + D_{i+1}(b'); then forwards from θ0 along the steps that
 //! achieve it. A level is `m` unit relaxations of 256 saturating lanes (a step of t bins is
 //! t unit moves through certified bins), which the compiler vectorises. Per masks-certified
-//! solve of the bench's willow deviations (callgrind): 447 000 instructions in all, against
+//! solve of the bench's willow deviations (callgrind): 444 000 instructions in all, against
 //! 170 000 with the lazy walk and 1.13 M with a relaxation per reachable state and step.
 
 use super::bins::*;
@@ -23,23 +23,18 @@ const UNREACHABLE: i16 = i16::MAX;
 
 impl Sweep<'_> {
     /// Fills `bins` with the states of least total rotation from θ0 to S over `plane`'s
-    /// certified steps (the forward pass must have reached S through them). Ties keep the bin,
-    /// then turn up before down, so the answer is deterministic.
+    /// certified steps (the forward pass must have reached S through them). A tie goes to the
+    /// first candidate in a fixed order (from level 1 on, keeping the bin first), so the
+    /// answer is deterministic.
     pub(super) fn least_rotation_walk(&mut self, lv: &Levels, plane: usize) {
         let n = lv.n;
         debug_assert!(n * lv.m < UNREACHABLE as usize);
         self.to_go.clear();
         self.to_go.resize(n + 1, [0; BINS]);
-        // A level whose certified bins equal the next one's, after a level that changed
-        // nothing, changes nothing either (D_i = F(D_{i+1}) with the same F): open space costs
-        // a copy a level.
-        let (mut allowed, mut last_seg, mut unchanged) = ([0; BINS], None, false);
+        // (Consecutive segments often share their cells' masks: their lanes are made once.)
+        let (mut allowed, mut last_seg) = ([0; BINS], None);
         for i in (1..n).rev() {
             let seg = self.seg[i][plane];
-            if last_seg == Some(seg) && unchanged {
-                self.to_go[i] = self.to_go[i + 1];
-                continue;
-            }
             if last_seg != Some(seg) {
                 allowed = lanes(seg);
                 last_seg = Some(seg);
@@ -48,7 +43,6 @@ impl Sweep<'_> {
             for _ in 0..lv.m {
                 relax(&mut d, &allowed);
             }
-            unchanged = d == self.to_go[i + 1];
             self.to_go[i] = d;
         }
         self.bins.clear();
@@ -56,7 +50,6 @@ impl Sweep<'_> {
         // Level 1: from θ0 itself, which lies `f` off its bin's centre.
         let first = start_set(lv, self.seg[0][plane]);
         let total = |j: i64, b: usize| (j as f64 * BIN_WIDTH - lv.f).abs() + f64::from(self.to_go[1][b]) * BIN_WIDTH;
-
         let mut best = (f64::INFINITY, lv.b0);
         for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
             let b = wrap_bin(lv.b0 as i64 + j);
