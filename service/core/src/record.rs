@@ -277,6 +277,9 @@ pub enum CasesError {
         /// `map` or `system`.
         what: &'static str,
     },
+    /// The map label the file or its cases give names no map.
+    #[error(transparent)]
+    Map(#[from] MapRefError),
 }
 
 impl CasesFile {
@@ -292,28 +295,35 @@ impl CasesFile {
         Ok(file)
     }
 
-    /// The map the cases belong to: the file's own, else the one its cases all name (a
-    /// plans file, `tandem plan --out`, names it per case), so that planning a plans file
-    /// again never falls back to the built-in floor plan unnoticed.
+    /// The map to plan the cases on: `given` (`--map`) if any, else the file's own, else the
+    /// one its cases all name (a plans file, `tandem plan --out`, names it per case, so that
+    /// planning one again never falls back to the built-in floor plan unnoticed), else the
+    /// built-in floor plan.
     ///
     /// # Errors
-    /// [`CasesError::Mixed`] when the file names none and its cases name different ones.
-    pub fn map_named(&self) -> Result<Option<String>, CasesError> {
-        match &self.map {
-            Some(map) => Ok(Some(map.clone())),
-            None => self.common("map"),
-        }
+    /// [`CasesError::Mixed`] when none is given, the file names none and its cases name
+    /// different ones; [`CasesError::Map`] for a label that names no map.
+    pub fn map_ref(&self, given: Option<&Path>) -> Result<MapRef, CasesError> {
+        let named = match (given, &self.map) {
+            (Some(_), _) => None,
+            (None, Some(map)) => Some(map.clone()),
+            (None, None) => self.common("map")?,
+        };
+        Ok(MapRef::resolve(given, named.as_deref())?)
     }
 
-    /// The footprint the cases belong to, found as [`CasesFile::map_named`] finds the map.
+    /// The footprint to plan the cases for: `given` (`--system`) if any, else found as
+    /// [`CasesFile::map_ref`] finds the map, else the SPEC's.
     ///
     /// # Errors
-    /// [`CasesError::Mixed`] when the file names none and its cases name different ones.
-    pub fn system_named(&self) -> Result<Option<SystemParams>, CasesError> {
-        match self.system {
-            Some(system) => Ok(Some(system)),
-            None => self.common("system"),
-        }
+    /// [`CasesError::Mixed`] when none is given, the file names none and its cases name
+    /// different ones.
+    pub fn system_for(&self, given: Option<SystemParams>) -> Result<SystemParams, CasesError> {
+        let named = match (given, self.system) {
+            (Some(system), _) | (None, Some(system)) => Some(system),
+            (None, None) => self.common("system")?,
+        };
+        Ok(named.unwrap_or_default())
     }
 
     /// The value of `field` that every case giving it agrees on (None: no case gives one

@@ -133,9 +133,7 @@ fn load_cases(args: &LoadArgs) -> Result<(String, SystemParams, Vec<CaseSpec>)> 
         if cases.is_empty() {
             bail!("{}: no usable cases", path.display());
         }
-        let named = if args.map.is_some() { None } else { file.map_named()? };
-        let label = MapRef::resolve(args.map.as_deref(), named.as_deref())?.label();
-        return Ok((label, file.system_named()?.unwrap_or_default(), cases));
+        return Ok((file.map_ref(args.map.as_deref())?.label(), file.system_for(None)?, cases));
     }
     let map_ref = MapRef::from_option(args.map.as_deref());
     let map = load_map(&map_ref)?;

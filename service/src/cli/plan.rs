@@ -233,13 +233,9 @@ fn plan_record(
 
 fn plan_cases(args: &PlanArgs, path: PathBuf, job: Job, model: Option<&GuidanceModel>) -> Result<ExitCode> {
     let file = CasesFile::read(&path)?;
-    let named = if args.map.is_some() { None } else { file.map_named()? };
-    let map_ref = MapRef::resolve(args.map.as_deref(), named.as_deref())?;
+    let map_ref = file.map_ref(args.map.as_deref())?;
     let map = load_map(&map_ref)?;
-    let system = match args.footprint.system()? {
-        Some(s) => s,
-        None => file.system_named()?.unwrap_or_default(),
-    };
+    let system = file.system_for(args.footprint.system()?)?;
     let checker = build_checker(&map, &system, args.footprint.margin)?;
     // One preparation for every worker, built whole before the first case.
     let prepared = prepare(&checker, &job, model, true);
