@@ -15,7 +15,7 @@ use tandem_core::cases::{SamplingOptions, cases_in_window, draw_window};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
-use tandem_core::planner::{Lattice, LatticeOptions, Rrt, RrtOptions, Search, Sweep, SweepOptions};
+use tandem_core::planner::{Lattice, LatticeOptions, Objective, Rrt, RrtOptions, Search, Sweep, SweepOptions};
 use tandem_core::prepared::PreparedMap;
 use tandem_models::features::image_to_u8;
 use tandem_models::{InputConventions, Sample};
@@ -31,6 +31,9 @@ pub enum LabelPlanner {
     /// The sweep's safest plan: the largest certified clearance, then the least rotation
     /// (deterministic, no seed).
     Sweep,
+    /// The sweep's plan on the safest plan's plane that keeps farthest in angle from the
+    /// blocked orientations ([`Objective::Centre`]; deterministic, no seed).
+    Centre,
 }
 
 impl LabelPlanner {
@@ -40,6 +43,7 @@ impl LabelPlanner {
             LabelPlanner::Lattice => "lattice",
             LabelPlanner::Rrt => "rrt-shortcut",
             LabelPlanner::Sweep => "sweep-safest",
+            LabelPlanner::Centre => "sweep-centre",
         }
     }
 }
@@ -148,9 +152,11 @@ pub fn label(
             let options = RrtOptions { shortcut_attempts: 64, ..Default::default() };
             Rrt::new(checker, options).solve(deviation, &Search::iterations(5_000).with_seed(seed))
         }
-        LabelPlanner::Sweep => {
+        LabelPlanner::Sweep | LabelPlanner::Centre => {
+            let objective = if planner == LabelPlanner::Centre { Objective::Centre } else { Objective::Clearance };
             // Iterations only: the band's budget, no clock, the same label on any machine.
-            let mut sweep = Sweep::new(checker, prepared?, SweepOptions::default()).ok()?;
+            let mut sweep =
+                Sweep::new(checker, prepared?, SweepOptions { objective, ..SweepOptions::default() }).ok()?;
             sweep.solve(deviation, &Search::iterations(20_000))
         }
     };

@@ -40,11 +40,15 @@ fn the_sweep_plans_for_the_objective_asked_and_refuses_it_for_other_planners() {
     assert_eq!((&safest["status"], &least["status"]), (&"ok".into(), &"ok".into()));
     let rotation = |plan: &serde_json::Value| plan["stats"]["total_rotation"].as_f64().unwrap();
     assert!(rotation(&least) <= rotation(&safest) + 1e-9, "{} > {}", rotation(&least), rotation(&safest));
+    // The centred plan keeps the safest plan's plane, hence its certified clearance.
+    let centred = json(&tandem(&["plan", "--planner", "sweep", "--objective", "centre"]));
+    assert_eq!(centred["status"], "ok");
+    assert_eq!(centred["stats"]["min_clearance"], safest["stats"]["min_clearance"]);
     let out = tandem(&["plan", "--planner", "rrt", "--objective", "rotation"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--planner sweep"));
     let out = tandem(&["plan", "--planner", "sweep", "--objective", "shortest"]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("clearance or rotation"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("clearance, rotation or centre"));
 }
 
 #[test]
@@ -164,6 +168,13 @@ fn dataset_train_plan_and_eval_end_to_end() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("sweep/manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["label_planner"], "sweep-safest");
     assert!(manifest["num_samples"].as_u64().unwrap() > 0);
+    // Centred labels: the same deviations labelled, by other plans.
+    dataset(&p("centre"), &["--labels", "centre"]);
+    let centre: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("centre/manifest.json")).unwrap()).unwrap();
+    assert_eq!(centre["label_planner"], "sweep-centre");
+    assert_eq!(centre["num_samples"], manifest["num_samples"]);
+    assert_ne!(shard_files(&dir.path().join("centre")), shard_files(&dir.path().join("sweep")));
 
     // Training on the shards reads them as one; validation is the last building.
     let out =

@@ -93,6 +93,15 @@ impl<'a> ReferenceChecker<'a> {
         })
     }
 
+    /// Whether the system is free with the human at arc length `s` of `human_path` and the
+    /// orientation `theta` (`false` for a malformed path).
+    pub fn is_free_along(&self, human_path: &[[f64; 2]], s: f64, theta: f64) -> bool {
+        Polyline::new(human_path).is_some_and(|path| {
+            let p = path.at(s);
+            self.is_free(p[0], p[1], theta)
+        })
+    }
+
     /// Checks a plan against SPEC §6.
     pub fn check_plan(&self, theta0: f64, human_path: &[[f64; 2]], waypoints: &[[f64; 2]]) -> Result<(), Violation> {
         let malformed = |m: &str| Err(Violation::Malformed(m.into()));

@@ -183,6 +183,48 @@ fn least_rotation_plans_turn_no_more_than_the_safest_and_stay_valid() {
     assert!(turned_less > 0, "no plan turned less");
 }
 
+/// The centre objective decides every deviation as the default one does, its plans are
+/// valid, and they are the less hurt by an orientation a few degrees off: along the plans,
+/// more of the states turned by ±4° are still free (the reference checker's test).
+#[test]
+fn centred_plans_stay_valid_and_keep_farther_from_the_blocked_orientations() {
+    let map = tandem_core::map::generate::generate(2, &Default::default()).unwrap();
+    let checker = checker(&map);
+    let prepared = PreparedMap::new(&checker, PrepareOptions::default());
+    let reference = ReferenceChecker::new(&map, SystemParams::default());
+    let sweep =
+        |objective| Sweep::new(&checker, &prepared, SweepOptions { objective, ..SweepOptions::default() }).unwrap();
+    let (mut safest, mut centred) = (sweep(Objective::Clearance), sweep(Objective::Centre));
+    // States along a plan, every 5 cm, whose orientation turned by ±4° is still free.
+    let robust = |dev: &Deviation, result: &PlanResult| {
+        let PlanOutcome::Found(plan) = &result.outcome else { return 0 };
+        let path: Vec<[f64; 2]> = dev.path().points().iter().map(|p| [p.x, p.y]).collect();
+        let mut count = 0;
+        for w in plan.waypoints.windows(2) {
+            let n = ((w[1].s - w[0].s) / 0.05).ceil().max(1.0) as usize;
+            for i in 0..n {
+                let t = i as f64 / n as f64;
+                let (s, theta) = (w[0].s + t * (w[1].s - w[0].s), w[0].theta + t * (w[1].theta - w[0].theta));
+                let turned = [-4.0f64, 4.0].map(|d| reference.is_free_along(&path, s, theta + d.to_radians()));
+                count += usize::from(turned == [true, true]);
+            }
+        }
+        count
+    };
+    let options = SamplingOptions { starts_per_window: 20, ..Default::default() };
+    let (mut robust_safest, mut robust_centred) = (0, 0);
+    for (i, case) in sample_cases(&map, &checker, 200, 3, &options).unwrap().iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let (a, b) =
+            (safest.solve(&dev, &Search::iterations(20_000)), centred.solve(&dev, &Search::iterations(20_000)));
+        assert_eq!(a.status(), b.status(), "case {i}");
+        assert_valid(&map, &dev, &b, &format!("centred, case {i}"));
+        robust_safest += robust(&dev, &a);
+        robust_centred += robust(&dev, &b);
+    }
+    assert!(robust_centred > robust_safest, "centred {robust_centred} vs safest {robust_safest} states robust to ±4°");
+}
+
 /// An empty 20 × 10 m room with a wall across x ∈ [10, 10.5].
 fn room_with_wall() -> Map {
     let mut map = Map::filled(400, 200, 0.05, Point2::origin(), CellState::Free).unwrap();

@@ -46,8 +46,10 @@ pub struct PlanArgs {
     /// GuidanceNet model directory for `--planner guided` (default: the shipped model).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// What the sweep's plan is best at: clearance (the safest, then little rotation) or
-    /// rotation (the least total rotation, keeping the margin where a plan can); sweep only.
+    /// What the sweep's plan is best at: clearance (the safest, then little rotation),
+    /// rotation (the least total rotation, keeping the margin where a plan can) or centre
+    /// (the safest plan's plane, as far in angle from its blocked orientations as it can);
+    /// sweep only.
     #[arg(long)]
     objective: Option<Objective>,
     #[arg(long, default_value_t = 0)]

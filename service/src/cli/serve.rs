@@ -47,8 +47,9 @@ pub struct ServeArgs {
     /// answers; faster where idle cores wake at once, slower on a VM whose do not: README).
     #[arg(long)]
     parallel_proofs: bool,
-    /// What the sweep's plans are best at: clearance (the safest, then little rotation) or
-    /// rotation (the least total rotation, keeping the margin where a plan can).
+    /// What the sweep's plans are best at: clearance (the safest, then little rotation),
+    /// rotation (the least total rotation, keeping the margin where a plan can) or centre
+    /// (the safest plan's plane, as far in angle from its blocked orientations as it can).
     #[arg(long, default_value_t = Objective::Clearance)]
     objective: Objective,
     /// Planner for requests that leave the choice to the service.

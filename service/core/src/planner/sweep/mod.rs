@@ -102,7 +102,7 @@ use tandem_types::Planner;
 pub(crate) mod bins;
 mod depth_first;
 mod fine_proof;
-mod least_rotation;
+mod least_cost;
 mod proofs;
 
 use bins::*;
@@ -148,12 +148,17 @@ pub enum Objective {
     /// margin plane, then 0; the wide plane is not preferred): exact on the inner lattice,
     /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.17 M).
     Rotation,
+    /// On the safest plan's plane, as far in angle from the orientations it does not
+    /// certify as the turn bound allows, up to 11.25° (paths up to ~110 m; beyond, the least
+    /// rotation there): the plans least hurt by being off by a few degrees, the labels of
+    /// the shipped GuidanceNet (they guide better than the safest plans: README).
+    Centre,
 }
 
 impl Objective {
     /// Every objective, by its name.
-    pub const ALL: [(Objective, &'static str); 2] =
-        [(Objective::Clearance, "clearance"), (Objective::Rotation, "rotation")];
+    pub const ALL: [(Objective, &'static str); 3] =
+        [(Objective::Clearance, "clearance"), (Objective::Rotation, "rotation"), (Objective::Centre, "centre")];
 }
 
 impl std::fmt::Display for Objective {
@@ -171,7 +176,7 @@ impl std::str::FromStr for Objective {
             .iter()
             .find(|(_, name)| *name == s)
             .map(|(o, _)| *o)
-            .ok_or_else(|| format!("unknown objective `{s}`: clearance or rotation"))
+            .ok_or_else(|| format!("unknown objective `{s}`: clearance, rotation or centre"))
     }
 }
 
@@ -251,8 +256,8 @@ pub struct Sweep<'a> {
     reach: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
-    /// Per level and bin: the least rotation (bins) still needed to reach S
-    /// ([`Objective::Rotation`]).
+    /// Per level and bin: the least cost (bins) still needed to reach S
+    /// ([`Objective::Rotation`], [`Objective::Centre`]).
     to_go: Vec<[i16; BINS]>,
     /// Depth-first search: states entered per level, the next step to try per level on the
     /// current path, and (band) each state's clearance under the 1 mm checker (negative:
@@ -604,7 +609,7 @@ impl<'a> Sweep<'a> {
         let wide = self.prepared().options().wide_clearance.max(margin);
         let mut reach_s = 0.0;
         let planes: &[(usize, f64)] = match self.options.objective {
-            Objective::Clearance => &[(2, wide), (1, margin), (0, 0.0)],
+            Objective::Clearance | Objective::Centre => &[(2, wide), (1, margin), (0, 0.0)],
             Objective::Rotation => &[(1, margin), (0, 0.0)],
         };
         for &(plane, threshold) in planes {
@@ -962,7 +967,8 @@ impl<'a> Sweep<'a> {
     fn extract(&mut self, lv: &Levels, plane: usize) {
         match self.options.objective {
             Objective::Clearance => self.lazy_walk(lv, plane),
-            Objective::Rotation => self.least_rotation_walk(lv, plane),
+            Objective::Rotation => self.least_cost_walk(lv, plane, false),
+            Objective::Centre => self.least_cost_walk(lv, plane, true),
         }
     }
 

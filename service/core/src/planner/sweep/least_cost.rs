@@ -1,5 +1,6 @@
-//! The plan of least total rotation through one plane's certified steps
-//! ([`Objective::Rotation`](super::Objective::Rotation)).
+//! The plan of least cost through one plane's certified steps: least total rotation
+//! ([`Objective::Rotation`](super::Objective::Rotation)), or farthest in angle from the
+//! orientations the plane does not certify ([`Objective::Centre`](super::Objective::Centre)).
 //!
 //! Why not the walk that [`Objective::Clearance`](super::Objective::Clearance) takes: keeping
 //! the bin while that still reaches S and otherwise turning the least is lazy, not least.
@@ -11,6 +12,15 @@
 //! t unit moves through certified bins), which the compiler vectorises. Per masks-certified
 //! solve of the bench's willow deviations (callgrind): 444 000 instructions in all, against
 //! 170 000 with the lazy walk and 1.13 M with a relaxation per reachable state and step.
+//!
+//! The centre objective adds to each state (i, b) a penalty: how many of `CENTRE_BINS` bins
+//! (11.25°) its angular clearance falls short, the bins to the nearest one that level's step
+//! does not certify. A bin short for one level costs as much as a bin turned, so the plan
+//! keeps to the middle of every passage and turns least where it is open. Why: a network
+//! that learns these plans (`tandem dataset --labels centre`) is off by degrees, and the
+//! safest plan (largest smallest clearance) passes at its threshold wherever the passage is
+//! not the narrowest: held-out Intel lab's safest plans, turned by 3° (Gaussian, per
+//! vertex), stay valid for 64 % of the deviations, against 80 % unturned (README).
 
 use super::bins::*;
 use super::{Levels, Sweep, start_set};
@@ -21,27 +31,45 @@ use crate::prepared::{BIN_WIDTH, BINS, BinMask};
 /// baseline x86-64 target has signed 16-bit min and saturating add only.
 const UNREACHABLE: i16 = i16::MAX;
 
+/// The angular clearance, in bins, beyond which the centre objective asks no more
+/// (11.25°). Networks trained on labels centred up to 22.5° were valid as predicted more
+/// often still, but turned so far from the least-rotation plans that on held-out UT ACES
+/// their angular error (20.9°) exceeded that of θ0 throughout (15.7°); at 11.25°, 14.2°
+/// (README, "Leave one building out").
+const CENTRE_BINS: i16 = 8;
+
 impl Sweep<'_> {
-    /// Fills `bins` with the states of least total rotation from θ0 to S over `plane`'s
-    /// certified steps (the forward pass must have reached S through them). A tie goes to the
+    /// Fills `bins` with the states of least cost from θ0 to S over `plane`'s certified steps
+    /// (the forward pass must have reached S through them): total rotation, plus with
+    /// `centre` the angular clearance short of `CENTRE_BINS` at every level (then only where
+    /// the costs cannot overflow: n·(m + 8) < 32 767, paths up to ~110 m). A tie goes to the
     /// first candidate in a fixed order (from level 1 on, keeping the bin first), so the
     /// answer is deterministic.
-    pub(super) fn least_rotation_walk(&mut self, lv: &Levels, plane: usize) {
+    pub(super) fn least_cost_walk(&mut self, lv: &Levels, plane: usize, centre: bool) {
         let n = lv.n;
         debug_assert!(n * lv.m < UNREACHABLE as usize);
+        let centre = centre && n * (lv.m + CENTRE_BINS as usize) < UNREACHABLE as usize;
         self.to_go.clear();
         self.to_go.resize(n + 1, [0; BINS]);
         // (Consecutive segments often share their cells' masks: their lanes are made once.)
-        let (mut allowed, mut last_seg) = ([0; BINS], None);
+        let (mut allowed, mut penalty, mut last_seg) = ([0; BINS], [0; BINS], None);
         for i in (1..n).rev() {
             let seg = self.seg[i][plane];
             if last_seg != Some(seg) {
                 allowed = lanes(seg);
+                if centre {
+                    penalty = shortfall(&allowed);
+                }
                 last_seg = Some(seg);
             }
             let mut d = self.to_go[i + 1];
             for _ in 0..lv.m {
                 relax(&mut d, &allowed);
+            }
+            if centre {
+                for (d, p) in d.iter_mut().zip(&penalty) {
+                    *d = d.saturating_add(*p);
+                }
             }
             self.to_go[i] = d;
         }
@@ -58,7 +86,7 @@ impl Sweep<'_> {
             }
         }
         // (The forward sets reached S through these same steps, so some start reaches it.)
-        debug_assert!(best.0.is_finite(), "no least-rotation start although S was reached");
+        debug_assert!(best.0.is_finite(), "no least-cost start although S was reached");
         self.bins.push(best.1);
         for i in 1..n {
             let (here, seg, next) = (self.bins[i], self.seg[i][plane], &self.to_go[i + 1]);
@@ -86,6 +114,23 @@ fn lanes(m: BinMask) -> [i16; BINS] {
     let mut out = [0i16; BINS];
     for (k, chunk) in out.chunks_exact_mut(8).enumerate() {
         chunk.copy_from_slice(&BYTE_LANES[(m[k / 8] >> (8 * (k % 8)) & 0xff) as usize]);
+    }
+    out
+}
+
+/// Per bin: how many bins its angular clearance within `allowed` falls short of
+/// `CENTRE_BINS` (the bins to the nearest bin outside it, on the circle); 0 outside.
+fn shortfall(allowed: &[i16; BINS]) -> [i16; BINS] {
+    let mut clearance = [0i16; BINS];
+    for (c, a) in clearance.iter_mut().zip(allowed) {
+        *c = CENTRE_BINS & a;
+    }
+    for _ in 0..CENTRE_BINS {
+        relax(&mut clearance, &[-1; BINS]);
+    }
+    let mut out = [0i16; BINS];
+    for ((o, c), a) in out.iter_mut().zip(&clearance).zip(allowed) {
+        *o = (CENTRE_BINS - c) & a;
     }
     out
 }
@@ -134,5 +179,14 @@ mod tests {
         assert_eq!((d[0], d[1], d[255], d[2], d[64]), (5, 6, 6, UNREACHABLE, UNREACHABLE));
         relax(&mut d, &allowed);
         assert_eq!((d[2], d[254]), (7, UNREACHABLE));
+    }
+
+    #[test]
+    fn the_shortfall_counts_the_bins_missing_to_the_nearest_uncertified_one() {
+        let short = shortfall(&lanes([u64::MAX, 0, 0, 1 << 63])); // bins 255 and 0..64
+        // Bin 0 is 2 bins from bin 254, bin 31 is 33 from both 64 and 254, bin 60 is 4 from 64.
+        assert_eq!((short[255], short[0], short[31], short[60], short[63]), (7, 6, 0, 4, 7));
+        assert_eq!((short[64], short[200]), (0, 0));
+        assert_eq!(shortfall(&[-1; BINS]), [0; BINS]);
     }
 }
