@@ -17,8 +17,8 @@ use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::planner::projection::Projected;
 use tandem_core::planner::{
-    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Predictor, Rrt, Search,
-    Sweep, SweepOptions,
+    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Objective, Predictor, Rrt,
+    Search, Sweep, SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
@@ -322,8 +322,8 @@ struct MapResults<'a> {
     sequence_valid: usize,
     /// The same for the prediction projected onto the prepared map.
     sequence_projected_valid: usize,
-    /// The same for the sweep's plan (the training labels) taken at the vertices: the
-    /// ceiling of `sequence_valid`.
+    /// The same for the sweep's centred plan (the shipped model's labels, `tandem dataset
+    /// --labels centre`) taken at the vertices: the ceiling of `sequence_valid`.
     label_sequence_valid: usize,
     angular_error: Option<AngularError>,
     angular_error_of_theta0_throughout: Option<AngularError>,
@@ -341,7 +341,8 @@ struct CaseOutcome {
     sequence_valid: bool,
     /// The same for the prediction projected onto the prepared map.
     projected_valid: bool,
-    /// The same for the sweep's plan taken at the vertices (the labels GuidanceNet learns).
+    /// The same for the sweep's centred plan taken at the vertices (the labels the shipped
+    /// GuidanceNet learns).
     label_valid: bool,
     undecided: bool,
     runs: Vec<Run>,
@@ -362,6 +363,14 @@ struct Contenders<'a> {
 }
 
 impl<'a> Contenders<'a> {
+    /// θ at the vertices of the sweep's centred plan: the shipped model's label.
+    fn centred_label(&self, deviation: &Deviation) -> Option<Vec<f64>> {
+        let options = SweepOptions { objective: Objective::Centre, ..SweepOptions::default() };
+        let result =
+            Sweep::new(self.checker, self.prepared, options).ok()?.solve(deviation, &Search::iterations(20_000));
+        result.plan().map(|p| p.theta_at_vertices(deviation))
+    }
+
     fn eval_case(&self, map_ref: &MapRef, case: usize, spec: &CaseSpec, seeds: u64) -> CaseOutcome {
         let empty = CaseOutcome {
             prediction: None,
@@ -400,7 +409,7 @@ impl<'a> Contenders<'a> {
             prediction: Some((prediction, label)),
             sequence_valid: alone(self.predictor),
             projected_valid: alone(&projected),
-            label_valid: first.plan().is_some_and(|p| alone(&p.theta_at_vertices(&deviation))),
+            label_valid: first.plan().is_some() && self.centred_label(&deviation).is_some_and(|t| alone(&t)),
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -509,7 +518,7 @@ fn print_map(o: &MapOutcome, budget_ms: f64) {
     );
     let share = |n: usize| 100.0 * n as f64 / o.feasible.max(1) as f64;
     eprintln!(
-        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %; projected onto the prepared map: {}, {:.0} %; the sweep's plans, the labels, taken alike: {}, {:.0} %)",
+        "  the predicted sequence alone is a valid plan for {} of {} ({:.0} %; projected onto the prepared map: {}, {:.0} %; the sweep's centred plans, the labels, taken alike: {}, {:.0} %)",
         o.sequence_valid,
         o.feasible,
         share(o.sequence_valid),
