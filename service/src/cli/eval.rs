@@ -8,6 +8,7 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
+use tandem::dataset::{self, LabelPlanner};
 use tandem::eval::{AngularError, Comparison, Run, compare};
 use tandem::guidance::NetPredictor;
 use tandem::plot::fig2_svg;
@@ -17,8 +18,8 @@ use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::planner::projection::Projected;
 use tandem_core::planner::{
-    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Objective, Predictor, Rrt,
-    Search, Sweep, SweepOptions,
+    DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Predictor, Rrt, Search,
+    Sweep, SweepOptions,
 };
 use tandem_core::prepared::{PrepareOptions, PreparedMap};
 use tandem_core::record::{CaseSpec, CasesFile, MapRef, PlanRecord};
@@ -363,14 +364,6 @@ struct Contenders<'a> {
 }
 
 impl<'a> Contenders<'a> {
-    /// θ at the vertices of the sweep's centred plan: the shipped model's label.
-    fn centred_label(&self, deviation: &Deviation) -> Option<Vec<f64>> {
-        let options = SweepOptions { objective: Objective::Centre, ..SweepOptions::default() };
-        let result =
-            Sweep::new(self.checker, self.prepared, options).ok()?.solve(deviation, &Search::iterations(20_000));
-        result.plan().map(|p| p.theta_at_vertices(deviation))
-    }
-
     fn eval_case(&self, map_ref: &MapRef, case: usize, spec: &CaseSpec, seeds: u64) -> CaseOutcome {
         let empty = CaseOutcome {
             prediction: None,
@@ -409,7 +402,9 @@ impl<'a> Contenders<'a> {
             prediction: Some((prediction, label)),
             sequence_valid: alone(self.predictor),
             projected_valid: alone(&projected),
-            label_valid: first.plan().is_some() && self.centred_label(&deviation).is_some_and(|t| alone(&t)),
+            label_valid: first.plan().is_some()
+                && dataset::label(self.checker, Some(self.prepared), &deviation, LabelPlanner::Centre, 0)
+                    .is_some_and(|t| alone(&t)),
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
