@@ -18,7 +18,7 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::planner::projection::project;
-use tandem_core::planner::{Guided, GuidedOptions, Lattice, LatticeOptions, Rrt, RrtOptions, Search};
+use tandem_core::planner::{Guided, GuidedOptions, Lattice, LatticeOptions, Predictor, Rrt, RrtOptions, Search};
 use tandem_core::prepared::PreparedMap;
 use tandem_core::system::SystemParams;
 
@@ -48,11 +48,14 @@ fn benches(c: &mut Criterion) {
         .filter(|d| lattice.solve(d).plan().is_some())
         .collect();
     assert!(!deviations.is_empty(), "no feasible 6 m deviation");
+    // What the network is asked about: each path at the model's vertex spacing, as the
+    // guided planner asks (the densifying is part of a prediction's cost).
+    let queries: Vec<_> = deviations.iter().map(|d| predictor.query(d)).collect();
     let mut i = 0;
     c.bench_function("step_masks", |b| {
         b.iter(|| {
             i = (i + 1) % deviations.len();
-            black_box(step_masks(&prepared, deviations[i].path().points()))
+            black_box(step_masks(&prepared, queries[i].path().points()))
         })
     });
     c.bench_function("egocentric_image", |b| {
@@ -64,15 +67,14 @@ fn benches(c: &mut Criterion) {
     c.bench_function("guidancenet_predict_l6", |b| {
         b.iter(|| {
             i = (i + 1) % deviations.len();
-            black_box(predictor.predict_thetas(&deviations[i]).expect("prediction"))
+            black_box(predictor.predict_thetas(&predictor.query(&deviations[i])).expect("prediction"))
         })
     });
-    let predictions: Vec<Vec<f64>> =
-        deviations.iter().map(|d| predictor.predict_thetas(d).expect("prediction")).collect();
+    let predictions: Vec<Vec<f64>> = queries.iter().map(|q| predictor.predict_thetas(q).expect("prediction")).collect();
     c.bench_function("projection_l6", |b| {
         b.iter(|| {
             i = (i + 1) % deviations.len();
-            black_box(project(&prepared, &deviations[i], &predictions[i]))
+            black_box(project(&prepared, &queries[i], &predictions[i]))
         })
     });
     let mut group = c.benchmark_group("plan_l6");

@@ -5,7 +5,7 @@
 //! contiguous slice.
 
 use crate::config::{GuidanceNetConfig, InputConventions};
-use crate::features::encode_theta0;
+use crate::features::{bin_targets, encode_theta0};
 use candle_core::{Device, Result, Tensor};
 
 /// An input image, as stored in a dataset (u8) or as built by the service (f32 in [0, 1]).
@@ -51,6 +51,8 @@ pub struct Batch {
     pub steps: Tensor,
     /// Targets `[T, B, 2]` (zeros when the items had none).
     pub targets: Tensor,
+    /// For a binned head: the targets spread over its bins, `[T, B, K]` ([`bin_targets`]).
+    pub target_bins: Option<Tensor>,
     /// Batch size.
     pub b: usize,
     /// Steps.
@@ -78,6 +80,9 @@ impl Batch {
         let width = cfg.step_input_len();
         let mut steps = vec![0f32; t * b * width];
         let mut targets = vec![0f32; t * b * 2];
+        let k = cfg.output_bins;
+        let kappa = bin_target_kappa(k);
+        let mut target_bins = vec![0f32; if k > 0 { t * b * k } else { 0 }];
         for (bi, item) in items.iter().enumerate() {
             let th = encode_theta0(item.theta0, conv);
             for ti in 0..t {
@@ -87,6 +92,9 @@ impl Batch {
                 if let Some(tg) = item.targets.get(ti) {
                     targets[(ti * b + bi) * 2] = tg[0];
                     targets[(ti * b + bi) * 2 + 1] = tg[1];
+                    if k > 0 {
+                        bin_targets(*tg, k, kappa, &mut target_bins[(ti * b + bi) * k..][..k]);
+                    }
                 }
             }
         }
@@ -94,10 +102,16 @@ impl Batch {
             cols1,
             steps: Tensor::from_vec(steps, (t, b, width), device)?,
             targets: Tensor::from_vec(targets, (t, b, 2), device)?,
+            target_bins: if k > 0 { Some(Tensor::from_vec(target_bins, (t, b, k), device)?) } else { None },
             b,
             t,
         })
     }
+}
+
+/// Concentration of a binned head's targets: a spread of about one bin (σ = 2π/K).
+fn bin_target_kappa(k: usize) -> f64 {
+    (k as f64 / std::f64::consts::TAU).powi(2)
 }
 
 /// im2col of the items' cropped images for conv1: `[k², B·h1·h1]`.

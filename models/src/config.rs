@@ -55,6 +55,17 @@ pub struct GuidanceNetConfig {
     /// [`MASK_BINS`], at least 4); 0 for the paper's network.
     #[serde(default)]
     pub orientation_bins: usize,
+    /// The head's output per step: 0 regresses (cos, sin) of θ(t) − θ0 (the paper's); K ≥ 4
+    /// scores K bins of θ(t) − θ0 (bin j centred at j·2π/K), trained with cross-entropy
+    /// against a von Mises spread of the label, and decodes the best bin. Where two ways
+    /// round an obstacle are both likely, a regression averages them into the obstacle
+    /// and a scored bin picks one.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub output_bins: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl Default for GuidanceNetConfig {
@@ -69,6 +80,7 @@ impl Default for GuidanceNetConfig {
             lstm_hidden: 64,
             max_steps: 64,
             orientation_bins: 0,
+            output_bins: 0,
         }
     }
 }
@@ -83,7 +95,7 @@ pub const STEP_INPUTS: usize = 4;
 pub const MASK_BINS: usize = 256;
 /// Mask planes per step (see [`crate::features::StepMasks`]).
 pub const MASK_PLANES: usize = 3;
-/// Outputs per step: (cos, sin) of θ(t) − θ0.
+/// Outputs per step of a regressing head: (cos, sin) of θ(t) − θ0.
 pub const STEP_OUTPUTS: usize = 2;
 
 /// Why a [`GuidanceNetConfig`] cannot describe a network.
@@ -112,6 +124,9 @@ pub enum ConfigError {
         /// Configured pool.
         pool: usize,
     },
+    /// A binned head needs at least 4 bins.
+    #[error("network config: output_bins {0} must be 0 (regression) or between 4 and {MAX_SIZE}")]
+    OutputBins(usize),
     /// The orientation profile's bins do not fit the arch.
     #[error(
         "network config: orientation_bins {0} must divide {MASK_BINS} and be at least 4 for `cspace`, and 0 for `paper`"
@@ -125,8 +140,12 @@ impl GuidanceNetConfig {
     /// measured after 8 epochs on the same 1 163 samples: H 16 / 16 bins 28 µs, 19.2°
     /// validation error; H 32 / 8 bins 43 µs, 18.0°; H 32 / 16 bins 67 µs, 16.9°; H 64 /
     /// 32 bins ~250 µs).
+    ///
+    /// Its head scores 64 bins of the turn (5.6°): on the leave-one-building-out folds the
+    /// predicted sequence alone is valid for 89 instead of 75 of Intel lab's 127 feasible
+    /// deviations (README, table 1).
     pub fn cspace() -> Self {
-        Self { arch: Arch::Cspace, orientation_bins: 16, lstm_hidden: 16, ..Self::default() }
+        Self { arch: Arch::Cspace, orientation_bins: 16, lstm_hidden: 16, output_bins: 64, ..Self::default() }
     }
 
     /// The default network of `arch`.
@@ -166,6 +185,9 @@ impl GuidanceNetConfig {
         };
         if !bins_ok {
             return Err(ConfigError::OrientationBins(bins));
+        }
+        if (1..4).contains(&self.output_bins) || self.output_bins > MAX_SIZE {
+            return Err(ConfigError::OutputBins(self.output_bins));
         }
         Ok(())
     }
@@ -230,6 +252,11 @@ impl GuidanceNetConfig {
     /// Width of the LSTM input z_t = [f, θ0 encoding, p_h(t), profile] (2308 for the paper).
     pub fn lstm_input_len(&self) -> usize {
         self.feature_len() + self.step_input_len()
+    }
+
+    /// Outputs of the head per step: [`STEP_OUTPUTS`], or the bins' scores.
+    pub fn step_outputs(&self) -> usize {
+        if self.output_bins == 0 { STEP_OUTPUTS } else { self.output_bins }
     }
 
     /// Whether the network reads an image through the CNN.
@@ -302,6 +329,11 @@ pub struct InputConventions {
     pub theta0_input: Theta0Input,
     /// Encoding of the orientation outputs.
     pub angle_encoding: AngleEncoding,
+    /// The network is asked about the human path with points added so that no piece is
+    /// longer than this (m), and predicts θ at each of them (the planner interpolates
+    /// between); `None`: at the request's own vertices, as the paper does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vertex_spacing_m: Option<f64>,
 }
 
 impl Default for InputConventions {
@@ -314,6 +346,7 @@ impl Default for InputConventions {
             position_scale_m: 5.0,
             theta0_input: Theta0Input::Egocentric,
             angle_encoding: AngleEncoding::CosSinRelative,
+            vertex_spacing_m: None,
         }
     }
 }
@@ -347,6 +380,7 @@ impl InputConventions {
             ("pixel_size_m", self.pixel_size_m),
             ("supersample", self.supersample as f64),
             ("position_scale_m", self.position_scale_m),
+            ("vertex_spacing_m", self.vertex_spacing_m.unwrap_or(1.0)),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(ConventionsError::NotPositive { name, value });
@@ -402,6 +436,12 @@ mod tests {
         }
         let paper_with_bins = GuidanceNetConfig { orientation_bins: 32, ..Default::default() };
         assert!(paper_with_bins.validate().is_err());
+        assert_eq!(c.step_outputs(), 64);
+        assert_eq!(GuidanceNetConfig::default().step_outputs(), STEP_OUTPUTS);
+        for bins in [1, 3, MAX_SIZE + 1] {
+            let bad = GuidanceNetConfig { output_bins: bins, ..GuidanceNetConfig::cspace() };
+            assert_eq!(bad.validate(), Err(ConfigError::OutputBins(bins)));
+        }
     }
 
     #[test]

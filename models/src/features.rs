@@ -144,6 +144,54 @@ pub fn encode_angles(thetas: &[f64], theta0: f64) -> Vec<[f32; 2]> {
         .collect()
 }
 
+/// Half-width, in bins, of the window around a binned head's best bin whose softmax-weighted
+/// mean is the decoded angle (below a bin's resolution; the window keeps a second mode out).
+const BIN_DECODE_HALF_WIDTH: usize = 2;
+
+/// Decodes one step of a binned head ([`crate::GuidanceNetConfig::output_bins`]): the scores
+/// of the K bins of θ(t) − θ0 (bin j centred at j·2π/K) → (cos, sin) of the angle, the
+/// softmax-weighted mean offset around the best bin. All-equal or non-finite scores decode
+/// as bin 0 (no rotation).
+pub fn decode_bins(scores: &[f32]) -> [f32; 2] {
+    let k = scores.len();
+    if k == 0 {
+        return [1.0, 0.0];
+    }
+    let best = scores
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(0, |(j, _)| j);
+    let half = BIN_DECODE_HALF_WIDTH.min((k - 1) / 2) as isize;
+    let (mut weight, mut offset) = (0.0f64, 0.0f64);
+    for d in -half..=half {
+        let j = (best as isize + d).rem_euclid(k as isize) as usize;
+        let w = f64::from(scores[j] - scores[best]).exp();
+        if w.is_finite() {
+            weight += w;
+            offset += w * d as f64;
+        }
+    }
+    let delta = (best as f64 + if weight > 0.0 { offset / weight } else { 0.0 }) * TAU / k as f64;
+    [delta.cos() as f32, delta.sin() as f32]
+}
+
+/// The training target of a binned head for a relative angle with (cos, sin) `target`: a
+/// von Mises spread over the K bins, concentration `kappa`, summing to 1.
+pub fn bin_targets(target: [f32; 2], k: usize, kappa: f64, out: &mut [f32]) {
+    let phi = f64::from(target[1]).atan2(f64::from(target[0]));
+    let mut sum = 0.0;
+    for (j, o) in out.iter_mut().enumerate().take(k) {
+        let w = (kappa * ((phi - j as f64 * TAU / k as f64).cos() - 1.0)).exp();
+        *o = w as f32;
+        sum += w;
+    }
+    for o in out.iter_mut().take(k) {
+        *o = (f64::from(*o) / sum) as f32;
+    }
+}
+
 /// Wraps an angle into (−π, π].
 pub fn wrap_angle(a: f64) -> f64 {
     let w = a.rem_euclid(2.0 * PI);
@@ -212,6 +260,28 @@ mod tests {
         assert_eq!(out, again);
         orientation_profile(&masks, 1.0 + PI / 2.0, bins, &mut again);
         assert!(again[bins] >= 0.75, "{again:?}");
+    }
+
+    #[test]
+    fn binned_outputs_decode_to_their_best_bin_and_targets_peak_at_the_label() {
+        let k = 64;
+        let mut t = vec![0f32; k];
+        let angle = 1.0f64;
+        bin_targets([angle.cos() as f32, angle.sin() as f32], k, 100.0, &mut t);
+        assert!((t.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        let best = t.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(j, _)| j).unwrap();
+        assert_eq!(best, (angle / (TAU / k as f64)).round() as usize);
+        // Scores = log of the targets: the decode lands near the label, within a bin.
+        let scores: Vec<f32> = t.iter().map(|v| v.max(1e-30).ln()).collect();
+        let [c, s] = decode_bins(&scores);
+        assert!((f64::from(s).atan2(f64::from(c)) - angle).abs() < TAU / k as f64, "{c} {s}");
+        // Two modes: one is picked, not their mean.
+        let mut two = vec![-10f32; k];
+        two[8] = 5.0;
+        two[56] = 4.9;
+        let [c, s] = decode_bins(&two);
+        assert!((f64::from(s).atan2(f64::from(c)) - 8.0 * TAU / k as f64).abs() < 1e-3);
+        assert_eq!(decode_bins(&[f32::NAN; 8]), [1.0, 0.0]);
     }
 
     #[test]

@@ -10,8 +10,8 @@
 //! It computes the same function as [`crate::net::GuidanceNet::forward`]; tests check that
 //! the outputs agree within 1e-5.
 
-use crate::config::{GuidanceNetConfig, InputConventions, STEP_INPUTS, STEP_OUTPUTS};
-use crate::features::{StepMasks, decode_angles, encode_path, encode_theta0, orientation_profile};
+use crate::config::{GuidanceNetConfig, InputConventions, STEP_INPUTS};
+use crate::features::{StepMasks, decode_angles, decode_bins, encode_path, encode_theta0, orientation_profile};
 use crate::model_dir::{
     InputError, ModelCard, ModelError, NamedWeights, load_card, load_weights, parse_card, parse_weights,
 };
@@ -74,7 +74,9 @@ pub struct GuidanceModel {
     bias: Vec<f32>,
     fwd: FastLstm,
     rev: FastLstm,
-    head_w: Vec<f32>,
+    /// `[2H, outputs]`: the head's weights, transposed so that its product vectorises over
+    /// the outputs (64 for a binned head).
+    head_w_t: Vec<f32>,
     head_b: Vec<f32>,
 }
 
@@ -148,7 +150,7 @@ impl GuidanceModel {
             bias,
             fwd: lstm("")?,
             rev: lstm("_reverse")?,
-            head_w: get(&weights, "head.weight")?.to_vec(),
+            head_w_t: transpose(get(&weights, "head.weight")?, cfg.step_outputs(), 2 * h),
             head_b: get(&weights, "head.bias")?.to_vec(),
             weights,
             card,
@@ -190,7 +192,8 @@ impl GuidanceModel {
         Ok(decode_angles(&raw, theta0))
     }
 
-    /// The network's raw outputs, (cos, sin) of θ(t) − θ0 per vertex, not normalised.
+    /// The network's raw outputs, (cos, sin) of θ(t) − θ0 per vertex, not normalised (a binned
+    /// head's: of its decoded angle, unit length).
     pub fn predict_raw(
         &self,
         input: MapInput<'_>,
@@ -355,14 +358,12 @@ impl GuidanceModel {
                 hs[t * 2 * h + d * h..][..h].copy_from_slice(&hcur);
             }
         }
+        let mut scores = vec![0f32; self.config().step_outputs()];
         hs.chunks_exact(2 * h)
             .map(|ht| {
-                let mut o = [0f32; STEP_OUTPUTS];
-                for (k, ok) in o.iter_mut().enumerate() {
-                    let w = &self.head_w[k * 2 * h..(k + 1) * 2 * h];
-                    *ok = self.head_b[k] + w.iter().zip(ht).map(|(a, b)| a * b).sum::<f32>();
-                }
-                o
+                scores.copy_from_slice(&self.head_b);
+                add_matvec(&mut scores, ht, &self.head_w_t);
+                if self.config().output_bins > 0 { decode_bins(&scores) } else { [scores[0], scores[1]] }
             })
             .collect()
     }

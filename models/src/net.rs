@@ -20,7 +20,7 @@
 //! - the four gates of a step come from one `[B, H] × [H, 4H]` matmul.
 
 use crate::batch::Batch;
-use crate::config::{GuidanceNetConfig, STEP_OUTPUTS};
+use crate::config::GuidanceNetConfig;
 use crate::ops::{Conv1, Im2Col, MaxPool};
 use crate::params::{WeightList, init_params, param_shapes};
 use crate::winograd;
@@ -179,7 +179,8 @@ impl GuidanceNet {
         pooled.transpose(0, 1)?.contiguous()?.reshape((b, c2 * ps * ps))
     }
 
-    /// Forward pass: `[T, B, 2]`, (cos, sin) of θ(t) − θ0 (not normalised).
+    /// Forward pass: `[T, B, 2]`, (cos, sin) of θ(t) − θ0 (not normalised), or `[T, B, K]`,
+    /// the scores of a binned head.
     pub fn forward(&self, batch: &Batch) -> Result<Tensor> {
         let (t, b) = (batch.t, batch.b);
         let hid = self.cfg.lstm_hidden;
@@ -207,12 +208,21 @@ impl GuidanceNet {
             .reshape((t * b, 2 * hid))?
             .matmul(&self.var("head.weight")?.t()?)?
             .broadcast_add(self.var("head.bias")?.as_tensor())?;
-        out.reshape((t, b, STEP_OUTPUTS))
+        out.reshape((t, b, self.cfg.step_outputs()))
     }
 
-    /// Mean squared error of the forward pass against the batch's targets.
+    /// The training loss: the mean squared error of (cos, sin) against the batch's targets,
+    /// or for a binned head the cross-entropy of its scores against the spread targets.
     pub fn loss(&self, batch: &Batch) -> Result<Tensor> {
-        candle_nn::loss::mse(&self.forward(batch)?, &batch.targets)
+        loss_of(&self.forward(batch)?, batch)
+    }
+}
+
+/// [`GuidanceNet::loss`] of outputs already computed for `batch`.
+pub fn loss_of(out: &Tensor, batch: &Batch) -> Result<Tensor> {
+    match &batch.target_bins {
+        None => candle_nn::loss::mse(out, &batch.targets),
+        Some(spread) => (candle_nn::ops::log_softmax(out, 2)? * spread)?.sum(2)?.mean_all()?.neg(),
     }
 }
 

@@ -6,7 +6,7 @@
 //! square of conv2's output (PyTorch's floor mode drops the last rows instead), and f is
 //! flattened channel-major like PyTorch's `flatten(1)` of `[B, C, H, W]`.
 
-use crate::config::{GuidanceNetConfig, STEP_OUTPUTS};
+use crate::config::GuidanceNetConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -30,8 +30,8 @@ pub fn param_shapes(cfg: &GuidanceNetConfig) -> Vec<(String, Vec<usize>)> {
         v.push((format!("lstm.bias_ih_l0{suffix}"), vec![4 * h]));
         v.push((format!("lstm.bias_hh_l0{suffix}"), vec![4 * h]));
     }
-    v.push(("head.weight".to_string(), vec![STEP_OUTPUTS, 2 * h]));
-    v.push(("head.bias".to_string(), vec![STEP_OUTPUTS]));
+    v.push(("head.weight".to_string(), vec![cfg.step_outputs(), 2 * h]));
+    v.push(("head.bias".to_string(), vec![cfg.step_outputs()]));
     v
 }
 

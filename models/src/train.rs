@@ -5,7 +5,7 @@ use crate::adam::{Adam, AdamParams};
 use crate::batch::{Batch, EncodedItem, ImageRef};
 use crate::config::{ConfigError, ConventionsError, GuidanceNetConfig, InputConventions};
 use crate::dataset::{Sample, SampleError};
-use crate::features::{encode_angles, wrap_angle};
+use crate::features::{decode_bins, encode_angles, wrap_angle};
 use crate::infer::{GuidanceModel, step_profiles};
 use crate::model_dir::{CARD_FORMAT, ModelCard, ModelError, NamedWeights, SaveError, save_model_dir};
 use crate::net::GuidanceNet;
@@ -228,13 +228,16 @@ fn evaluate(net: &GuidanceNet, samples: &[Sample], cfg: &TrainConfig, dev: &Devi
     for idx in make_batches(samples, cfg.batch_size.max(1), None) {
         let batch = build_batch(samples, &idx, cfg, dev)?;
         let out = net.forward(&batch)?;
-        let n = batch.b * batch.t * 2;
-        loss_sum += f64::from(candle_nn::loss::mse(&out, &batch.targets)?.to_scalar::<f32>()?) * n as f64;
+        let n = batch.b * batch.t;
+        loss_sum += f64::from(crate::net::loss_of(&out, &batch)?.to_scalar::<f32>()?) * n as f64;
         loss_n += n;
         let o = out.flatten_all()?.to_vec1::<f32>()?;
         let g = batch.targets.flatten_all()?.to_vec1::<f32>()?;
+        let k = cfg.net.step_outputs();
+        let binned = cfg.net.output_bins > 0;
         // Time-major: skip t = 0, the first B entries.
-        for (po, pg) in o.chunks_exact(2).zip(g.chunks_exact(2)).skip(batch.b) {
+        for (po, pg) in o.chunks_exact(k).zip(g.chunks_exact(2)).skip(batch.b) {
+            let po = if binned { decode_bins(po) } else { [po[0], po[1]] };
             let a = f64::from(po[1]).atan2(f64::from(po[0]));
             let b = f64::from(pg[1]).atan2(f64::from(pg[0]));
             err_sum += wrap_angle(a - b).abs().to_degrees();

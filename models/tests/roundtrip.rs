@@ -8,7 +8,7 @@ use candle_core::Device;
 use tandem_models::batch::{Batch, EncodedItem, ImageRef};
 use tandem_models::config::GuidanceNetConfig;
 use tandem_models::features::StepMasks;
-use tandem_models::features::{encode_path, image_from_u8};
+use tandem_models::features::{decode_bins, encode_path, image_from_u8};
 use tandem_models::infer::step_profiles;
 use tandem_models::train::{TrainConfig, batch_loss};
 use tandem_models::{GuidanceModel, GuidanceNet, MapInput, TrainProgress, train};
@@ -32,7 +32,11 @@ fn compare(model: &GuidanceModel, input: MapInput<'_>, theta0: f64, path: &[[f64
         profile,
     };
     let batch = Batch::new(&[item], model.config(), model.conventions(), &Device::Cpu).unwrap();
-    let graph = net.forward(&batch).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let mut graph = net.forward(&batch).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    if model.config().output_bins > 0 {
+        // A binned head's scores, decoded as the fast path decodes them.
+        graph = graph.chunks_exact(model.config().output_bins).flat_map(decode_bins).collect();
+    }
     assert_eq!(graph.len(), fast.len() * 2);
     fast.iter().flatten().zip(&graph).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
 }
@@ -84,7 +88,8 @@ fn loaded_model_matches_training_graph_im2col_path() {
 
 #[test]
 fn loaded_cspace_model_matches_training_graph() {
-    for cfg in [GuidanceNetConfig::cspace(), common::small_cspace_config()] {
+    let binned = GuidanceNetConfig { output_bins: 32, ..common::small_cspace_config() };
+    for cfg in [GuidanceNetConfig::cspace(), common::small_cspace_config(), binned] {
         let model = common::random_model(&cfg, 8);
         let dir = tempfile::tempdir().unwrap();
         let weights = tandem_models::params::init_params(&cfg, 8);
@@ -102,7 +107,16 @@ fn loaded_cspace_model_matches_training_graph() {
 
 #[test]
 fn cspace_training_learns_from_the_masks_alone() {
-    let cfg = common::small_cspace_config();
+    learns_from_the_masks_alone(common::small_cspace_config(), 12);
+}
+
+/// The same with a binned head (cross-entropy over 32 bins of the turn).
+#[test]
+fn a_binned_head_learns_from_the_masks_alone() {
+    learns_from_the_masks_alone(GuidanceNetConfig { output_bins: 32, ..common::small_cspace_config() }, 40);
+}
+
+fn learns_from_the_masks_alone(cfg: GuidanceNetConfig, epochs: usize) {
     let conv = common::conventions_for(&cfg);
     // Blank images: what tells the sides apart is in the masks only.
     let blank = |mut v: Vec<tandem_models::Sample>| {
@@ -111,7 +125,7 @@ fn cspace_training_learns_from_the_masks_alone() {
     };
     let train_set = blank(common::synthetic_mask_samples(150, cfg.image_side, &[2, 4, 6], 1));
     let val_set = blank(common::synthetic_mask_samples(50, cfg.image_side, &[3, 5], 2));
-    let tc = TrainConfig { net: cfg.clone(), conventions: conv, epochs: 12, seed: 4, ..Default::default() };
+    let tc = TrainConfig { net: cfg.clone(), conventions: conv, epochs, seed: 4, ..Default::default() };
     let mut first = None;
     let run = train(&tc, &train_set, &val_set, &mut |p| {
         if let TrainProgress::Epoch(r) = p {

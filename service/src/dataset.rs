@@ -15,6 +15,7 @@ use tandem_core::cases::{SamplingOptions, cases_in_window, draw_window};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
 use tandem_core::map::Map;
+use tandem_core::plan::Plan;
 use tandem_core::planner::{Lattice, LatticeOptions, Objective, Rrt, RrtOptions, Search, Sweep, SweepOptions};
 use tandem_core::prepared::PreparedMap;
 use tandem_models::features::image_to_u8;
@@ -123,11 +124,21 @@ pub fn window_samples(
         let Some(deviation) = case.deviation() else { continue };
         let label_seed = options.seed ^ (((task.map as u64) << 40) | ((task.window as u64) << 16) | k as u64);
         match label(checker, Some(prepared), &deviation, options.labels, label_seed) {
-            Some(theta) => {
+            Some(plan) => {
+                // The network's sequence: at the path's vertices, or at a finer spacing.
+                let query = match conventions.vertex_spacing_m {
+                    Some(spacing) => deviation.densified(spacing),
+                    None => deviation.clone(),
+                };
                 let image = image_to_u8(&local_image(map, &deviation, conventions));
-                let sample = Sample::from_world(image, deviation.theta0(), &case.human_path, &theta)
-                    .with_map_index(task.map as u32)
-                    .with_step_masks(step_masks(prepared, deviation.path().points()));
+                let sample = Sample::from_world(
+                    image,
+                    deviation.theta0(),
+                    &query.path().to_pairs(),
+                    &plan.theta_at_vertices(&query),
+                )
+                .with_map_index(task.map as u32)
+                .with_step_masks(step_masks(prepared, query.path().points()));
                 out.samples.push(sample);
             }
             None => out.unlabelled += 1,
@@ -136,15 +147,15 @@ pub fn window_samples(
     out
 }
 
-/// θ at each path vertex of a smooth valid plan, or `None` when the planner finds none (or,
-/// for sweep labels, when `prepared` is missing or of another map).
+/// A smooth valid plan (its θ at the vertices is a label), or `None` when the planner finds
+/// none (or, for sweep labels, when `prepared` is missing or of another map).
 pub fn label(
     checker: &CollisionChecker,
     prepared: Option<&PreparedMap>,
     deviation: &Deviation,
     planner: LabelPlanner,
     seed: u64,
-) -> Option<Vec<f64>> {
+) -> Option<Plan> {
     let result = match planner {
         LabelPlanner::Lattice => Lattice::new(checker, LatticeOptions::default()).solve(deviation),
         LabelPlanner::Rrt => {
@@ -160,7 +171,7 @@ pub fn label(
             sweep.solve(deviation, &Search::iterations(20_000))
         }
     };
-    result.plan().map(|p| p.theta_at_vertices(deviation))
+    result.plan().cloned()
 }
 
 /// The map list when none is given: generated floor plans, seeds `first_seed..first_seed+n`

@@ -114,7 +114,8 @@ pub enum PredictError {
 }
 
 impl NetPredictor<'_> {
-    /// θ̂ at each path vertex (world frame, unwrapped, θ̂(0) = θ0).
+    /// θ̂ at each vertex of `deviation`'s path (world frame, unwrapped, θ̂(0) = θ0). A model
+    /// trained at a finer vertex spacing is asked about [`Predictor::query`]`(deviation)`.
     pub fn predict_thetas(&self, deviation: &Deviation) -> Result<Vec<f64>, PredictError> {
         let path = path_pairs(deviation);
         let theta0 = deviation.theta0();
@@ -132,5 +133,9 @@ impl NetPredictor<'_> {
 impl Predictor for NetPredictor<'_> {
     fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String> {
         self.predict_thetas(deviation).map_err(|e| e.to_string())
+    }
+
+    fn vertex_spacing(&self) -> Option<f64> {
+        self.model.conventions().vertex_spacing_m
     }
 }

@@ -175,6 +175,28 @@ fn dataset_train_plan_and_eval_end_to_end() {
     assert_eq!(centre["label_planner"], "sweep-centre");
     assert_eq!(centre["num_samples"], manifest["num_samples"]);
     assert_ne!(shard_files(&dir.path().join("centre")), shard_files(&dir.path().join("sweep")));
+    // Labelled every 0.4 m along the path: the same deviations, more vertices each; the
+    // spacing travels with the data into the model, which the guided planner then asks
+    // about the path at that step.
+    dataset(&p("fine"), &["--labels", "centre", "--vertex-spacing", "0.4"]);
+    let fine: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("fine/manifest.json")).unwrap()).unwrap();
+    assert_eq!(fine["input_conventions"]["vertex_spacing_m"], 0.4);
+    assert_eq!(fine["num_samples"], manifest["num_samples"]);
+    let vertices = |m: &str| {
+        let (_, samples) = tandem_models::read_datasets(&[dir.path().join(m)]).unwrap();
+        samples.iter().map(|s| s.path.len()).sum::<usize>()
+    };
+    assert!(vertices("fine") > vertices("centre"), "{} vs {}", vertices("fine"), vertices("centre"));
+    run_ok(&["train", "--data", &p("fine"), "--out", &p("fine-model"), "--epochs", "1"]);
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("fine-model/model.json")).unwrap()).unwrap();
+    assert_eq!(card["input_conventions"]["vertex_spacing_m"], 0.4);
+    let plan = json(&tandem(&["plan", "--planner", "guided", "--model", &p("fine-model"), "--seed", "4"]));
+    assert_eq!((plan["planner"].as_str(), plan["status"].as_str()), (Some("guided"), Some("ok")), "{plan}");
+    let out = tandem(&["dataset", "--out", &p("bad"), "--vertex-spacing", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--vertex-spacing"));
 
     // Training on the shards reads them as one; validation is the last building.
     let out =

@@ -253,6 +253,62 @@ fn following_a_certified_prediction_takes_it_as_it_is() {
     assert!(as_is as f64 >= 0.8 * certified as f64, "{as_is} of {certified} taken as they are");
 }
 
+/// A plan taken at whatever vertices it is asked about, by a predictor that wants them
+/// `spacing` apart: a label sequence at a finer step.
+struct PlanAt {
+    plan: tandem_core::plan::Plan,
+    spacing: Option<f64>,
+    /// The arc lengths of the vertices it was last asked about.
+    asked: std::sync::Mutex<Vec<f64>>,
+}
+
+impl Predictor for PlanAt {
+    fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String> {
+        *self.asked.lock().map_err(|e| e.to_string())? = deviation.path().vertex_s().to_vec();
+        Ok(self.plan.theta_at_vertices(deviation))
+    }
+
+    fn vertex_spacing(&self) -> Option<f64> {
+        self.spacing
+    }
+}
+
+/// A predictor with a vertex spacing is asked about the densified path, whose sequence the
+/// guided planner tries first: the sweep's plans taken every 0.5 m pass as they are at least
+/// as often as taken at the path's vertices, and what it returns is valid.
+#[test]
+fn a_finer_vertex_spacing_is_what_the_guided_planner_asks_about() {
+    use tandem_core::planner::{Guided, GuidedOptions, Sweep, SweepOptions};
+    use tandem_core::prepared::PreparedMap;
+    let map = tandem_core::map::generate::default_map();
+    let checker = CollisionChecker::new(&map, &SystemParams::default(), &CheckerOptions::default()).unwrap();
+    let prepared = PreparedMap::new(&checker, Default::default());
+    let mut sweep = Sweep::new(&checker, &prepared, SweepOptions::default()).unwrap();
+    let cases = sample_cases(&map, &checker, 60, 29, &SamplingOptions::default()).unwrap();
+    let sequence_only = GuidedOptions { follow: false, project: false, ..GuidedOptions::default() };
+    let (mut at_vertices, mut finer, mut planned) = (0, 0, 0);
+    for (i, case) in cases.iter().enumerate() {
+        let dev = case.deviation().unwrap();
+        let Some(plan) = sweep.solve(&dev, &search(0)).plan().cloned() else { continue };
+        planned += 1;
+        for spacing in [None, Some(0.5)] {
+            let predictor = PlanAt { plan: plan.clone(), spacing, asked: Default::default() };
+            let result = Guided::new(&checker, Some(&predictor), sequence_only)
+                .solve(&dev, &Search { max_iterations: 0, ..search(0) });
+            let asked = predictor.asked.lock().unwrap().clone();
+            let want = spacing.map_or(dev.clone(), |m| dev.densified(m));
+            assert_eq!(asked, want.path().vertex_s(), "case {i}: asked about the path at {spacing:?}");
+            if result.plan().is_none() {
+                continue;
+            }
+            assert_valid(&map, &dev, &result.outcome, &format!("case {i}, spacing {spacing:?}"));
+            if spacing.is_some() { finer += 1 } else { at_vertices += 1 }
+        }
+    }
+    assert!(planned > 20, "{planned}");
+    assert!(finer >= at_vertices && finer > 0, "valid at 0.5 m: {finer}, at the vertices: {at_vertices}");
+}
+
 #[test]
 fn guidance_must_fit_the_path() {
     use tandem_core::planner::guided::{Guidance, GuidanceError};

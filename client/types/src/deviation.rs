@@ -180,6 +180,40 @@ impl HumanPath {
     pub fn to_pairs(&self) -> Vec<[f64; 2]> {
         self.points.iter().map(|p| [p.x, p.y]).collect()
     }
+
+    /// The same polyline with points spread evenly over every piece longer than
+    /// `max_spacing`, so that no piece is longer: where a predictor works per vertex, a
+    /// finer sequence of the same path. The vertices are kept; `None` when the result would
+    /// have more than [`MAX_PATH_POINTS`] points or `max_spacing` is not a positive number.
+    pub fn densified(&self, max_spacing: f64) -> Option<Self> {
+        if !(max_spacing.is_finite() && max_spacing > 0.0) {
+            return None;
+        }
+        let pieces: Vec<usize> = self
+            .cumulative
+            .windows(2)
+            .map(|c| ((c[1] - c[0]) / max_spacing).ceil().max(1.0).min(MAX_PATH_POINTS as f64) as usize)
+            .collect();
+        if pieces.iter().sum::<usize>() + 1 > MAX_PATH_POINTS {
+            return None;
+        }
+        let mut points = Vec::with_capacity(MAX_PATH_POINTS);
+        let mut cumulative = Vec::with_capacity(MAX_PATH_POINTS);
+        points.push(self.points[0]);
+        cumulative.push(0.0);
+        for (i, &n) in pieces.iter().enumerate() {
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let (s0, s1) = (self.cumulative[i], self.cumulative[i + 1]);
+            for k in 1..n {
+                let t = k as f64 / n as f64;
+                points.push(a + t * (b - a));
+                cumulative.push(s0 + t * (s1 - s0));
+            }
+            points.push(b);
+            cumulative.push(s1);
+        }
+        Some(Self { points, cumulative })
+    }
 }
 
 /// A deviation event: the system's orientation when it begins and the human's deviated path.
@@ -221,6 +255,14 @@ impl Deviation {
     /// The human's path.
     pub fn path(&self) -> &HumanPath {
         &self.path
+    }
+
+    /// The same deviation with its path [`HumanPath::densified`] to `max_spacing`; a
+    /// copy of this one where that gives nothing.
+    #[must_use]
+    pub fn densified(&self, max_spacing: f64) -> Self {
+        let path = self.path.densified(max_spacing).unwrap_or_else(|| self.path.clone());
+        Self { theta0: self.theta0, path }
     }
 }
 
@@ -266,6 +308,28 @@ mod tests {
             let one_by_one: Vec<_> = order.iter().map(|&s| p.point_at(s)).collect();
             assert_eq!(along, one_by_one, "{order:?}");
         }
+    }
+
+    #[test]
+    fn densified_keeps_the_vertices_and_the_arc_lengths() {
+        let p = HumanPath::new(vec![Point2::new(0.0, 0.0), Point2::new(1.2, 0.0), Point2::new(1.2, 0.3)]).unwrap();
+        let d = p.densified(0.5).unwrap();
+        assert_eq!(d.points().len(), 5, "{:?}", d.points());
+        assert_eq!(d.points()[3], p.points()[1]);
+        assert_eq!(d.points().last(), p.points().last());
+        assert!((d.vertex_s()[1] - 0.4).abs() < 1e-12 && (d.length() - p.length()).abs() < 1e-12);
+        for w in d.vertex_s().windows(2) {
+            assert!(w[1] - w[0] <= 0.5 + 1e-12);
+        }
+        for s in [0.1, 0.7, 1.25] {
+            assert!((d.point_at(s) - p.point_at(s)).norm() < 1e-12);
+        }
+        // More than MAX_PATH_POINTS, or a spacing that is no length: nothing.
+        assert!(p.densified(0.01).is_none());
+        assert!(p.densified(0.0).is_none() && p.densified(f64::NAN).is_none());
+        let dev = Deviation::new(0.3, p.points().to_vec()).unwrap();
+        assert_eq!(dev.densified(0.01), dev);
+        assert_eq!(dev.densified(0.5).theta0(), 0.3);
     }
 
     #[test]

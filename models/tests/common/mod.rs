@@ -24,9 +24,9 @@ pub fn small_config() -> GuidanceNetConfig {
     }
 }
 
-/// A small map-prepared network: 8 orientation bins per plane.
+/// A small map-prepared network: 8 orientation bins per plane, a regressing head.
 pub fn small_cspace_config() -> GuidanceNetConfig {
-    GuidanceNetConfig { lstm_hidden: 8, orientation_bins: 8, ..GuidanceNetConfig::cspace() }
+    GuidanceNetConfig { lstm_hidden: 8, orientation_bins: 8, output_bins: 0, ..GuidanceNetConfig::cspace() }
 }
 
 pub fn conventions_for(cfg: &GuidanceNetConfig) -> InputConventions {

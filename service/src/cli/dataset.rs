@@ -53,6 +53,11 @@ pub struct DatasetArgs {
     /// Image pixel size (m): the image covers 30 × this metres around the human.
     #[arg(long, default_value_t = InputConventions::default().pixel_size_m)]
     pixel_size: f64,
+    /// Label the path at points no more than this far apart (m), vertices included, for a
+    /// network that predicts at that finer step (recorded in the manifest's input
+    /// conventions and from there in the model); the path's own vertices when absent.
+    #[arg(long)]
+    vertex_spacing: Option<f64>,
     /// Worker threads (default: one per core).
     #[arg(long)]
     jobs: Option<usize>,
@@ -91,7 +96,14 @@ pub fn run(args: DatasetArgs) -> Result<ExitCode> {
     if !(args.pixel_size.is_finite() && args.pixel_size > 0.0) {
         bail!("--pixel-size must be a positive number of metres");
     }
-    let conventions = InputConventions { pixel_size_m: args.pixel_size, ..InputConventions::default() };
+    if args.vertex_spacing.is_some_and(|m| !(m.is_finite() && m > 0.0)) {
+        bail!("--vertex-spacing must be a positive number of metres");
+    }
+    let conventions = InputConventions {
+        pixel_size_m: args.pixel_size,
+        vertex_spacing_m: args.vertex_spacing,
+        ..InputConventions::default()
+    };
     let max_steps = GuidanceNetConfig::default().max_steps;
     let options = DatasetOptions {
         windows_per_map: args.windows,

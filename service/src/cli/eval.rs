@@ -16,6 +16,8 @@ use tandem_core::Planner;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::CollisionChecker;
 use tandem_core::deviation::Deviation;
+use tandem_core::plan::Plan;
+use tandem_core::planner::guided::Guidance;
 use tandem_core::planner::projection::Projected;
 use tandem_core::planner::{
     DEFAULT_MAX_ITERATIONS, EXACT_MARGIN, Guided, GuidedOptions, Lattice, LatticeOptions, Predictor, Rrt, Search,
@@ -385,7 +387,15 @@ impl<'a> Contenders<'a> {
         // The angular error is measured against the lattice's least-rotation plans.
         let lattice = Lattice::new(self.checker, LatticeOptions::default()).solve(&deviation);
         let label = lattice.plan().map(|p| p.theta_at_vertices(&deviation)).unwrap_or_default();
-        let prediction = self.predictor.predict_thetas(&deviation).unwrap_or_default();
+        // The network's sequence, at the request's vertices (where the labels are).
+        let query = self.predictor.query(&deviation);
+        let prediction = self
+            .predictor
+            .predict_thetas(&query)
+            .ok()
+            .and_then(|theta| Guidance::new(&query, theta).ok())
+            .map(|g| deviation.path().vertex_s().iter().map(|&s| g.at(s)).collect())
+            .unwrap_or_default();
         let length = deviation.path().length().round() as u32;
         let planned = first.plan().is_some() || lattice.plan().is_some();
         // The sequence alone: the tree's first try, with no search iteration allowed, as the
@@ -404,7 +414,7 @@ impl<'a> Contenders<'a> {
             projected_valid: alone(&projected),
             label_valid: first.plan().is_some()
                 && dataset::label(self.checker, Some(self.prepared), &deviation, LabelPlanner::Centre, 0)
-                    .is_some_and(|t| alone(&t)),
+                    .is_some_and(|plan| alone(&PlanSequence { plan: &plan, spacing: self.predictor.vertex_spacing() })),
             undecided: false,
             runs: Vec::new(),
             plans: Vec::new(),
@@ -457,6 +467,23 @@ impl<'a> Contenders<'a> {
             return CaseOutcome { undecided: true, ..empty };
         }
         out
+    }
+}
+
+/// A plan taken at the vertices it is asked about, as a predictor whose vertex spacing is
+/// `spacing`: the labels, sampled like the network's sequence.
+struct PlanSequence<'p> {
+    plan: &'p Plan,
+    spacing: Option<f64>,
+}
+
+impl Predictor for PlanSequence<'_> {
+    fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String> {
+        Ok(self.plan.theta_at_vertices(deviation))
+    }
+
+    fn vertex_spacing(&self) -> Option<f64> {
+        self.spacing
     }
 }
 

@@ -60,7 +60,11 @@ enum Command {
 }
 
 pub fn run() -> Result<ExitCode> {
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    if let Command::Train(args) = &cli.command {
+        train::set_compute_threads(args.threads);
+    }
+    match cli.command {
         Command::Plan(args) => plan::run(args),
         Command::Render(args) => render::run(args),
         Command::Cases(args) => cases::run(args),

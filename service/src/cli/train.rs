@@ -51,6 +51,35 @@ pub struct TrainArgs {
     /// `cspace`: orientation bins per mask plane (divides 256).
     #[arg(long, default_value_t = GuidanceNetConfig::cspace().orientation_bins)]
     bins: usize,
+    /// The head: 0 regresses (cos, sin) of the turn from θ0, K ≥ 4 scores K bins of it and
+    /// decodes the best (picks one way round an obstacle where a regression averages two).
+    /// Default: the arch's, 64 for `cspace`, 0 (the paper's regression) for `paper`.
+    #[arg(long)]
+    output_bins: Option<usize>,
+    /// Threads for the tensor operations (0: candle's default, one per core). One is the
+    /// fastest for the `cspace` network, whose matrices are too small to split: 13 400
+    /// against 6 800 samples/s (default) on the 2-core VM, and two trainings side by side
+    /// then run at 12 400 samples/s each instead of 2 400 (README, "Training speed").
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+}
+
+/// Sizes candle's thread pools. candle reads them from the environment only
+/// (`CANDLE_NUM_THREADS` for its barrier pool, `RAYON_NUM_THREADS` for its matmuls), once
+/// or at every op, so they are set here, before any thread of this process exists. Values
+/// already in the environment win.
+#[allow(unsafe_code)]
+pub fn set_compute_threads(threads: usize) {
+    if threads == 0 {
+        return;
+    }
+    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
+        if std::env::var_os(var).is_none() {
+            // SAFETY: called by `cli::run` right after parsing the arguments, before this
+            // process starts any thread, so nothing reads the environment concurrently.
+            unsafe { std::env::set_var(var, threads.to_string()) };
+        }
+    }
 }
 
 /// Splits samples by building: validation gets every sample of the `val` maps.
@@ -149,7 +178,8 @@ pub fn run(args: TrainArgs) -> Result<ExitCode> {
     if arch == Arch::Cspace {
         net.orientation_bins = args.bins;
     }
-    net.validate().context("--arch/--hidden/--bins")?;
+    net.output_bins = args.output_bins.unwrap_or(net.output_bins);
+    net.validate().context("--arch/--hidden/--bins/--output-bins")?;
     let config = TrainConfig {
         net,
         conventions: manifest.input_conventions.clone(),

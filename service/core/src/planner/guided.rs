@@ -81,10 +81,13 @@ pub enum GuidanceError {
     NotFinite,
 }
 
-/// θ̂(s): the predicted orientation at each path vertex, interpolated linearly in s.
+/// θ̂(s): the predicted orientation at each vertex of the deviation the predictor was asked
+/// about (the request's, or the same path densified: [`Predictor::vertex_spacing`]),
+/// interpolated linearly in s.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Guidance {
-    vertex_s: Vec<f64>,
+    /// The deviation whose vertices `theta` belongs to.
+    query: Deviation,
     theta: Vec<f64>,
 }
 
@@ -94,27 +97,28 @@ impl Guidance {
     /// # Errors
     /// [`GuidanceError`] when it does not.
     pub fn new(deviation: &Deviation, theta_at_vertices: Vec<f64>) -> Result<Self, GuidanceError> {
-        let vertex_s = deviation.path().vertex_s().to_vec();
-        if theta_at_vertices.len() != vertex_s.len() {
-            return Err(GuidanceError::Length { got: theta_at_vertices.len(), want: vertex_s.len() });
+        let want = deviation.path().vertex_s().len();
+        if theta_at_vertices.len() != want {
+            return Err(GuidanceError::Length { got: theta_at_vertices.len(), want });
         }
         if theta_at_vertices.iter().any(|t| !t.is_finite()) {
             return Err(GuidanceError::NotFinite);
         }
-        Ok(Self { vertex_s, theta: theta_at_vertices })
+        Ok(Self { query: deviation.clone(), theta: theta_at_vertices })
     }
 
     /// θ̂(s), clamped to the path's ends.
     pub fn at(&self, s: f64) -> f64 {
-        let i = self.vertex_s.partition_point(|&v| v < s).clamp(1, self.vertex_s.len() - 1);
-        let (s0, s1) = (self.vertex_s[i - 1], self.vertex_s[i]);
+        let vertex_s = self.query.path().vertex_s();
+        let i = vertex_s.partition_point(|&v| v < s).clamp(1, vertex_s.len() - 1);
+        let (s0, s1) = (vertex_s[i - 1], vertex_s[i]);
         let t = if s1 > s0 { ((s - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 1.0 };
         self.theta[i - 1] + t * (self.theta[i] - self.theta[i - 1])
     }
 
     /// The predicted sequence as waypoints (the vertices after the start).
     fn waypoints(&self) -> Vec<State> {
-        self.vertex_s.iter().zip(&self.theta).skip(1).map(|(&s, &t)| State::new(s, t)).collect()
+        self.query.path().vertex_s().iter().zip(&self.theta).skip(1).map(|(&s, &t)| State::new(s, t)).collect()
     }
 }
 
@@ -148,6 +152,22 @@ pub trait Predictor: Sync {
     /// # Errors
     /// A sentence on why no prediction could be made; the guided planner then falls back.
     fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String>;
+
+    /// The largest spacing (m) between the vertices this predictor wants to be asked
+    /// about: a planner asks it about the path [`Deviation::densified`] to that, and a
+    /// sequence of that finer step follows the plan around what a straight line from vertex
+    /// to vertex would cut through. `None` (the default): the request's own vertices.
+    fn vertex_spacing(&self) -> Option<f64> {
+        None
+    }
+
+    /// The deviation to ask this predictor about for `deviation`.
+    fn query(&self, deviation: &Deviation) -> Deviation {
+        match self.vertex_spacing() {
+            Some(spacing) => deviation.densified(spacing),
+            None => deviation.clone(),
+        }
+    }
 }
 
 /// Guided RRT: asks its predictor for θ̂, then grows plain RRT's tree with the guided
@@ -214,7 +234,7 @@ impl<'a> Guided<'a> {
                         return found;
                     }
                     if self.options.project {
-                        let projected = projection::project(prepared, deviation, &guidance.theta);
+                        let projected = projection::project(prepared, &guidance.query, &guidance.theta);
                         if projected != guidance.theta {
                             guidance.theta = projected;
                             if let Some(found) = self.try_sequence(deviation, &guidance, search, timing) {
@@ -272,7 +292,8 @@ impl<'a> Guided<'a> {
 
     fn guidance(&self, deviation: &Deviation) -> Result<Guidance, FallbackReason> {
         let predictor = self.predictor.ok_or(FallbackReason::NoModel)?;
-        let theta = predictor.predict(deviation).map_err(FallbackReason::PredictionFailed)?;
-        Ok(Guidance::new(deviation, theta)?)
+        let query = predictor.query(deviation);
+        let theta = predictor.predict(&query).map_err(FallbackReason::PredictionFailed)?;
+        Ok(Guidance::new(&query, theta)?)
     }
 }

@@ -94,6 +94,10 @@ impl Predictor for Projected<'_> {
     fn predict(&self, deviation: &Deviation) -> Result<Vec<f64>, String> {
         Ok(project(self.prepared, deviation, &self.predictor.predict(deviation)?))
     }
+
+    fn vertex_spacing(&self) -> Option<f64> {
+        self.predictor.vertex_spacing()
+    }
 }
 
 /// A cell the human crosses on an edge, and the fractions of the edge at which the human
