@@ -62,7 +62,7 @@ enum Command {
 pub fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
     if let Command::Train(args) = &cli.command {
-        train::set_compute_threads(args.threads);
+        train::set_compute_threads(args.compute_threads());
     }
     match cli.command {
         Command::Plan(args) => plan::run(args),

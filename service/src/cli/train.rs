@@ -56,12 +56,19 @@ pub struct TrainArgs {
     /// Default: the arch's, 64 for `cspace`, 0 (the paper's regression) for `paper`.
     #[arg(long)]
     output_bins: Option<usize>,
-    /// Threads for the tensor operations (0: candle's default, one per core). One is the
-    /// fastest for the `cspace` network, whose matrices are too small to split: 13 400
-    /// against 6 800 samples/s (default) on the 2-core VM, and two trainings side by side
-    /// then run at 12 400 samples/s each instead of 2 400 (README, "Training speed").
-    #[arg(long, default_value_t = 1)]
-    pub threads: usize,
+    /// Threads for the tensor operations (0: candle's default, one per core). Default: 1 for
+    /// `cspace`, whose matrices are too small to split (13 400 against 6 800 samples/s with
+    /// candle's default on the 2-core VM, and two trainings side by side at 12 400 samples/s
+    /// each instead of 2 400: README, "Training speed"); 0 for `paper`'s convolutions.
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+impl TrainArgs {
+    /// The threads `--threads` asks for, or the arch's default.
+    pub fn compute_threads(&self) -> usize {
+        self.threads.unwrap_or(if self.arch == "paper" { 0 } else { 1 })
+    }
 }
 
 /// Sizes candle's thread pools. candle reads them from the environment only
