@@ -126,10 +126,7 @@ pub fn window_samples(
         match label(checker, Some(prepared), &deviation, options.labels, label_seed) {
             Some(plan) => {
                 // The network's sequence: at the path's vertices, or at a finer spacing.
-                let query = match conventions.vertex_spacing_m {
-                    Some(spacing) => deviation.densified(spacing),
-                    None => deviation.clone(),
-                };
+                let query = deviation.at_vertex_spacing(conventions.vertex_spacing_m);
                 let image = image_to_u8(&local_image(map, &deviation, conventions));
                 let sample = Sample::from_world(
                     image,

@@ -264,6 +264,13 @@ impl Deviation {
         let path = self.path.densified(max_spacing).unwrap_or_else(|| self.path.clone());
         Self { theta0: self.theta0, path }
     }
+
+    /// What a predictor of vertex spacing `max_spacing` is asked about: this deviation
+    /// [`Self::densified`] to it, or a copy where there is none.
+    #[must_use]
+    pub fn at_vertex_spacing(&self, max_spacing: Option<f64>) -> Self {
+        max_spacing.map_or_else(|| self.clone(), |m| self.densified(m))
+    }
 }
 
 impl Serialize for Deviation {

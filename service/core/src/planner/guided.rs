@@ -97,14 +97,19 @@ impl Guidance {
     /// # Errors
     /// [`GuidanceError`] when it does not.
     pub fn new(deviation: &Deviation, theta_at_vertices: Vec<f64>) -> Result<Self, GuidanceError> {
-        let want = deviation.path().vertex_s().len();
+        Self::on_query(deviation.clone(), theta_at_vertices)
+    }
+
+    /// [`Self::new`] keeping `query`, the deviation the prediction was made on, as it is.
+    fn on_query(query: Deviation, theta_at_vertices: Vec<f64>) -> Result<Self, GuidanceError> {
+        let want = query.path().vertex_s().len();
         if theta_at_vertices.len() != want {
             return Err(GuidanceError::Length { got: theta_at_vertices.len(), want });
         }
         if theta_at_vertices.iter().any(|t| !t.is_finite()) {
             return Err(GuidanceError::NotFinite);
         }
-        Ok(Self { query: deviation.clone(), theta: theta_at_vertices })
+        Ok(Self { query, theta: theta_at_vertices })
     }
 
     /// θ̂(s), clamped to the path's ends.
@@ -163,10 +168,7 @@ pub trait Predictor: Sync {
 
     /// The deviation to ask this predictor about for `deviation`.
     fn query(&self, deviation: &Deviation) -> Deviation {
-        match self.vertex_spacing() {
-            Some(spacing) => deviation.densified(spacing),
-            None => deviation.clone(),
-        }
+        deviation.at_vertex_spacing(self.vertex_spacing())
     }
 }
 
@@ -294,6 +296,6 @@ impl<'a> Guided<'a> {
         let predictor = self.predictor.ok_or(FallbackReason::NoModel)?;
         let query = predictor.query(deviation);
         let theta = predictor.predict(&query).map_err(FallbackReason::PredictionFailed)?;
-        Ok(Guidance::new(&query, theta)?)
+        Ok(Guidance::on_query(query, theta)?)
     }
 }
