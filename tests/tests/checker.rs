@@ -4,11 +4,17 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
-use tandem_core::collision::{CheckerOptions, CollisionChecker};
+use proptest::test_runner::{Config, RngSeed, TestRunner};
+use tandem_core::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
+use tandem_core::deviation::HumanPath;
 use tandem_core::map::Map;
 use tandem_core::system::{Configuration, SystemParams};
 use tandem_tests::reference::ReferenceChecker;
+
+/// A runner of `cases` cases with a fixed seed: the same configurations every run.
+fn runner(cases: u32) -> TestRunner {
+    TestRunner::new(Config { cases, failure_persistence: None, rng_seed: RngSeed::Fixed(1), ..Config::default() })
+}
 
 /// Random configurations with the human near a free cell (uniform configurations on real
 /// maps would mostly fall in unknown space and test nothing).
@@ -18,7 +24,7 @@ fn fast_never_frees_a_blocked_configuration(map: &Map, cases: u32, name: &str) {
     let reference = ReferenceChecker::new(map, system);
     let free = tandem_core::cases::free_cells(map);
     let res = map.resolution();
-    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    let mut runner = runner(cases);
     let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI);
     let agree_free = std::cell::Cell::new(0u32);
     let reference_free = std::cell::Cell::new(0u32);
@@ -107,7 +113,7 @@ fn certified_clearance_is_a_lower_bound_on_the_true_one() {
     let res = map.resolution();
     for margin in [0.02, 0.001] {
         let fast = CollisionChecker::new(&map, &system, &CheckerOptions { safety_margin: margin }).unwrap();
-        let mut runner = TestRunner::new(Config { cases: 8000, failure_persistence: None, ..Config::default() });
+        let mut runner = runner(8000);
         let strategy =
             (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, 0.0..1.0f64);
         let checked = std::cell::Cell::new(0u32);
@@ -152,7 +158,7 @@ fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
     let free = tandem_core::cases::free_cells(map);
     let res = map.resolution();
     let delta = 0.5 * tandem_core::prepared::BIN_WIDTH / 4.0;
-    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    let mut runner = runner(cases);
     let strategy =
         (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, -1.0..1.0f64);
     let blocked = std::cell::Cell::new(0u32);
@@ -186,4 +192,52 @@ fn the_sweeps_sharp_proof_test_is_sound() {
         let map = tandem_core::map::ros::load(&path).unwrap();
         sharp_proof_test_is_sound(&map, 2000, &path.display().to_string());
     }
+}
+
+/// The two-ended motion check (what the band and the lattice use once they have checked the
+/// destination) passes every motion the one-ended check passes, with no more checks, and
+/// every motion it passes is free under the reference (SPEC §6's sampling) — near walls, with
+/// the 1 mm checker those searches use.
+#[test]
+fn a_motion_checked_from_both_ends_is_free() {
+    let map = tandem_core::map::generate::generate(3, &Default::default()).unwrap();
+    let system = SystemParams::default();
+    let reference = ReferenceChecker::new(&map, system);
+    let fast = CollisionChecker::new(&map, &system, &CheckerOptions { safety_margin: 0.001 }).unwrap();
+    let free = tandem_core::cases::free_cells(&map);
+    let res = map.resolution();
+    let mut runner = runner(6000);
+    let tau = std::f64::consts::TAU;
+    let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, 0.0..tau, 0.0..tau, 0.005..0.3f64, -1.0..1.0f64);
+    let (passed, gained) = (std::cell::Cell::new(0u32), std::cell::Cell::new(0u32));
+    runner
+        .run(&strategy, |(i, dx, dy, theta, heading, ds, turn)| {
+            let c = map.cell_center(free[i].0, free[i].1);
+            let a = nalgebra::Point2::new(c.x + dx * 4.0 * res, c.y + dy * 4.0 * res);
+            let b = a + ds * nalgebra::Vector2::new(heading.cos(), heading.sin());
+            let Ok(path) = HumanPath::new(vec![a, b]) else { return Ok(()) };
+            let (from, to) =
+                (State::new(0.0, theta), State::new(path.length(), theta + turn * system.max_turn_rate * ds));
+            let mut motion = MotionChecker::new(&fast, &path);
+            let (Some(ca), Some(cb)) = (motion.state_clearance(from), motion.state_clearance(to)) else {
+                return Ok(());
+            };
+            let (mut one, mut two) = (MotionChecker::new(&fast, &path), MotionChecker::new(&fast, &path));
+            let old = one.motion_free(from, ca, to).is_some();
+            let new = two.motion_free_to(from, ca, to, cb);
+            prop_assert!(new || !old, "({a}, {theta}) → ({b}, {}): passed one-ended only", to.theta);
+            prop_assert!(two.checks <= one.checks, "more checks: {} against {}", two.checks, one.checks);
+            if new {
+                let waypoints = [[0.0, from.theta], [to.s, to.theta]];
+                let pairs = path.to_pairs();
+                let checked = reference.check_plan(theta, &pairs, &waypoints);
+                prop_assert!(checked.is_ok(), "({a}, {theta}) → ({b}, {}): {checked:?}", to.theta);
+                passed.set(passed.get() + 1);
+                gained.set(gained.get() + u32::from(!old));
+            }
+            Ok(())
+        })
+        .unwrap();
+    eprintln!("two-ended motion checks: {} passed, {} of them failed one-ended", passed.get(), gained.get());
+    assert!(passed.get() > 300, "only {} motions passed", passed.get());
 }

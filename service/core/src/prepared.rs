@@ -281,6 +281,9 @@ pub struct PreparedMap {
     sharp_near: f64,
     /// Unit vectors of the bin centres.
     units: Vec<Vector2<f64>>,
+    /// Unit vectors of the sharp test's sub-bin centres (index b·`SHARP_SPLIT` + q): a
+    /// `sin_cos` per test was ~5 % of a sharp proof (callgrind).
+    sub_units: Vec<Vector2<f64>>,
     /// Half bin width, widened for floating point.
     delta: f64,
     base_ms: f64,
@@ -440,6 +443,12 @@ impl PreparedMap {
         let o_max = outer_discs.iter().fold(0.0f64, |m, d| m.max(d.lever));
         let sharp_near = (table_gap + 2.0 * o_max * delta).max(1.5 * o_max * delta) + 1e-3;
         let units = (0..BINS).map(|b| Vector2::new(bin_center(b).cos(), bin_center(b).sin())).collect();
+        let sub_units = (0..BINS * SHARP_SPLIT)
+            .map(|f| {
+                let (sin, cos) = sub_bin_center(f / SHARP_SPLIT, f % SHARP_SPLIT).sin_cos();
+                Vector2::new(cos, sin)
+            })
+            .collect();
 
         let (tiles_x, tiles_y) = (width.div_ceil(TILE), height.div_ceil(TILE));
         let key = Self::key_for(checker, &options);
@@ -470,6 +479,7 @@ impl PreparedMap {
             table_gap,
             sharp_near,
             units,
+            sub_units,
             delta,
             base_ms: started.elapsed().as_secs_f64() * 1e3,
             tiles_ns: AtomicU64::new(0),
@@ -662,7 +672,7 @@ impl PreparedMap {
         let sub = BIN_WIDTH / SHARP_SPLIT as f64;
         let delta = 0.5 * sub * (1.0 + 1e-6) + 1e-12;
         for q in 0..SHARP_SPLIT {
-            let slack = self.orientation_slack(p, bin_center(b) - 0.5 * BIN_WIDTH + (q as f64 + 0.5) * sub, delta);
+            let slack = self.heading_slack(p, self.sub_units[(b % BINS) * SHARP_SPLIT + q], delta);
             if slack >= 0.0 {
                 return slack;
             }
@@ -677,7 +687,12 @@ impl PreparedMap {
     /// [`Self::outer_disc_slack`].
     pub fn orientation_slack(&self, p: Point2<f64>, theta: f64, delta: f64) -> f64 {
         let (sin, cos) = theta.sin_cos();
-        let (u, v) = (Vector2::new(cos, sin), Vector2::new(-sin, cos));
+        self.heading_slack(p, Vector2::new(cos, sin), delta)
+    }
+
+    /// [`Self::orientation_slack`] for the orientation of unit vector `u`.
+    fn heading_slack(&self, p: Point2<f64>, u: Vector2<f64>, delta: f64) -> f64 {
+        let v = Vector2::new(-u.y, u.x);
         let mut slack = f64::INFINITY;
         // The least lower bound on D − r over the table's discs.
         let mut table_near = f64::INFINITY;
@@ -828,6 +843,12 @@ fn cover_gap(system: &SystemParams, discs: &[(f64, f64, f64)]) -> f64 {
 /// Centre of bin b: bins tile [−π, π), bin b covers [−π + b·w, −π + (b + 1)·w].
 pub fn bin_center(b: usize) -> f64 {
     -PI + (b as f64 + 0.5) * BIN_WIDTH
+}
+
+/// The centre of sub-bin q of bin b in the sharp test (`SHARP_SPLIT` sub-bins a bin).
+fn sub_bin_center(b: usize, q: usize) -> f64 {
+    let sub = BIN_WIDTH / SHARP_SPLIT as f64;
+    bin_center(b) - 0.5 * BIN_WIDTH + (q as f64 + 0.5) * sub
 }
 
 /// The bin containing θ (any unwrapped angle) and θ's offset from that bin's centre, in

@@ -287,7 +287,9 @@ impl CollisionChecker {
     /// `None` when `q` is blocked; otherwise a lower bound on the true footprint's clearance,
     /// never below the safety margin. The motion check steps by it.
     pub fn free_clearance(&self, q: &Configuration) -> Option<f64> {
-        let c = self.clearance_lower_bound(q);
+        // One heading for both phases (it took three `sin_cos`, ~2.5 % of a band solve, callgrind).
+        let dir = q.heading();
+        let c = self.lower_bound_along(q.human, dir);
         if c >= self.margin {
             return Some(c);
         }
@@ -296,21 +298,25 @@ impl CollisionChecker {
         // 1 mm margin a configuration 3 cm from a wall costs one step of ~3 cm instead of
         // thirty of 1 mm; one pass over the nearby cells (a ladder of trial inflations took up
         // to four).
-        self.narrow_clearance(q)
+        self.narrow_clearance(q.human, dir)
     }
 
     /// A lower bound on the distance between the (uninflated) footprint and any blocking
     /// square; ≤ 0 means "not known to be clear".
     pub fn clearance_lower_bound(&self, q: &Configuration) -> f64 {
+        self.lower_bound_along(q.human, q.heading())
+    }
+
+    /// [`Self::clearance_lower_bound`] with the human at `human` and heading `dir`.
+    fn lower_bound_along(&self, human: Point2<f64>, dir: Vector2<f64>) -> f64 {
         let s = &self.system;
-        let dir = q.heading();
-        let mut c = self.point_clearance(q.human) - s.human_radius;
-        c = c.min(self.point_clearance(q.robot(s)) - s.robot_radius);
+        let mut c = self.point_clearance(human) - s.human_radius;
+        c = c.min(self.point_clearance(human + s.pivot_distance * dir) - s.robot_radius);
         for &(offset, r) in &self.table_circles {
             if c <= 0.0 {
                 break;
             }
-            c = c.min(self.point_clearance(q.human + offset * dir) - r);
+            c = c.min(self.point_clearance(human + offset * dir) - r);
         }
         c
     }
@@ -352,9 +358,9 @@ impl CollisionChecker {
     /// a nearby boundary cell (touching counts), otherwise the largest inflation up to
     /// [`NARROW_CAP`] that it certifies free — a lower bound on the footprint's clearance,
     /// above the margin. The motion check steps by it.
-    fn narrow_clearance(&self, q: &Configuration) -> Option<f64> {
+    fn narrow_clearance(&self, human: Point2<f64>, dir: Vector2<f64>) -> Option<f64> {
         let s = &self.system;
-        let (human, robot, table) = (q.human, q.robot(s), q.table_center(s));
+        let (robot, table) = (human + s.pivot_distance * dir, human + 0.5 * s.pivot_distance * dir);
         if self.center_blocked(human) || self.center_blocked(robot) || self.center_blocked(table) {
             return None;
         }
@@ -364,11 +370,10 @@ impl CollisionChecker {
                 c = self.disc_boundary_clearance(p, r, c)?;
             }
         }
-        let dir = q.heading();
         let known = self
             .table_circles
             .iter()
-            .fold(f64::INFINITY, |k, &(offset, r)| k.min(self.point_clearance(q.human + offset * dir) - r));
+            .fold(f64::INFINITY, |k, &(offset, r)| k.min(self.point_clearance(human + offset * dir) - r));
         if known < c {
             c = self.table_boundary_clearance(table, dir, c)?;
         }
@@ -383,7 +388,8 @@ impl CollisionChecker {
         let free = self.tiles.for_each_near(self, p, reach, reach, |cell| {
             let dx = ((p.x - cell[0]).abs() - h).max(0.0);
             let dy = ((p.y - cell[1]).abs() - h).max(0.0);
-            let clearance = dx.hypot(dy) - r;
+            // (`sqrt`, not libm's `hypot`, 3 % of a band solve: nothing overflows at map scales.)
+            let clearance = (dx * dx + dy * dy).sqrt() - r;
             best = best.min(clearance);
             clearance > self.margin
         });
@@ -599,7 +605,10 @@ fn segment_square_distance(a: Point2<f64>, b: Point2<f64>, sq: &[f64; 2], h: f64
         return 0.0;
     }
     // Disjoint convex sets: the distance is attained at a vertex of one of them.
-    let point_square = |p: Point2<f64>| (p.x.clamp(x0, x1) - p.x).hypot(p.y.clamp(y0, y1) - p.y);
+    let point_square = |p: Point2<f64>| {
+        let (dx, dy) = (p.x.clamp(x0, x1) - p.x, p.y.clamp(y0, y1) - p.y);
+        (dx * dx + dy * dy).sqrt()
+    };
     let point_segment = |p: Point2<f64>| {
         let l2 = d.norm_squared();
         let t = if l2 > 0.0 { ((p - a).dot(&d) / l2).clamp(0.0, 1.0) } else { 0.0 };

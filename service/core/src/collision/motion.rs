@@ -80,6 +80,30 @@ impl<'a> MotionChecker<'a> {
         }
     }
 
+    /// Whether the straight motion `from → to` is free, given both ends' certified clearances
+    /// (for a search that has already checked `to`): the samples are [`Self::motion_free`]'s,
+    /// but `to` is not checked again, and the walk ends as soon as its clearance and the last
+    /// sample's cover the stretch between them. It passes every motion `motion_free` passes,
+    /// with fewer checks.
+    pub fn motion_free_to(&mut self, from: State, from_clearance: f64, to: State, to_clearance: f64) -> bool {
+        let (ds, dtheta) = (to.s - from.s, to.theta - from.theta);
+        let total = self.checker.system().max_point_move(ds, dtheta);
+        let m = self.checker.safety_margin();
+        let slack = 0.1 * m;
+        let (mut moved, mut c) = (0.0, from_clearance);
+        // (NaN ends it as `motion_free`'s NaN does: at `to`, already checked.)
+        while moved + c + to_clearance - slack < total {
+            // Short of `to`, whose clearance is at least m.
+            moved += c + m - slack;
+            let t = moved / total;
+            match self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta)) {
+                Some(next) => c = next,
+                None => return false,
+            }
+        }
+        true
+    }
+
     /// Whether the human's own disc stays free along the whole path (the robot and table
     /// ignored). Err carries the arc length of the first blocked sample.
     pub fn human_path_free(&mut self) -> Result<(), f64> {

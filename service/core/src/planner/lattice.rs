@@ -125,14 +125,14 @@ fn plan(checker: &CollisionChecker, deviation: &Deviation, options: &LatticeOpti
             }
             let here = State::new(s, theta(j));
             expanded += 1;
-            if motion.state_clearance(here).is_none() {
+            let Some(here_clearance) = motion.state_clearance(here) else {
                 continue;
-            }
+            };
             candidates.sort_unstable();
             for &(c, po) in candidates.iter() {
                 let from = State::new(s_prev, theta(po as i64 - prev_half));
-                if let Some(cl) = motion.motion_free(from, clearance[i - 1][po], here) {
-                    (lc[slot], lcl[slot], lp[slot]) = (c, cl, po as u32);
+                if motion.motion_free_to(from, clearance[i - 1][po], here, here_clearance) {
+                    (lc[slot], lcl[slot], lp[slot]) = (c, here_clearance, po as u32);
                     break;
                 }
             }

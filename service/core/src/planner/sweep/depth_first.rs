@@ -362,7 +362,7 @@ impl Sweep<'_> {
         } else {
             let from = State::new(s0, grid.theta(a));
             let ca = self.clearance.get(i * states + a).unwrap_or_else(|| {
-                let ca = motion.state_clearance(from).map_or(-1.0, |c| c as f32);
+                let ca = motion.state_clearance(from).map_or(-1.0, stored_clearance);
                 self.clearance.set(i * states + a, ca);
                 ca
             });
@@ -371,30 +371,25 @@ impl Sweep<'_> {
             }
             (from, f64::from(ca))
         };
-        // Quick reject: the destination itself.
-        let to_index = (i + 1) * states + b;
-        match self.clearance.get(to_index) {
-            Some(cb) if cb < 0.0 => return false,
-            None if i > 0 => {
-                let c = motion.state_clearance(State::new(s1, grid.theta(b))).map_or(-1.0, |c| c as f32);
-                self.clearance.set(to_index, c);
-                if c < 0.0 {
-                    return false;
-                }
-            }
-            _ => {}
-        }
         let to = if i == 0 {
             State::new(s1, start.theta - grid.offset + grid.signed(b, grid.f0) as f64 * grid.step())
         } else {
             State::new(s1, from.theta + grid.signed(b, a) as f64 * grid.step())
         };
-        match motion.motion_free(from, ca, to) {
-            Some(c) => {
-                self.clearance.set(to_index, c as f32);
-                true
-            }
-            None => false,
-        }
+        // The destination first (a quick reject, and its clearance covers the motion's end).
+        let to_index = (i + 1) * states + b;
+        let cb = self.clearance.get(to_index).unwrap_or_else(|| {
+            let cb = motion.state_clearance(to).map_or(-1.0, stored_clearance);
+            self.clearance.set(to_index, cb);
+            cb
+        });
+        cb >= 0.0 && motion.motion_free_to(from, ca, to, f64::from(cb))
     }
+}
+
+/// A certified clearance as the band stores it: in f32, rounded down, so that what is read
+/// back is still a lower bound.
+fn stored_clearance(c: f64) -> f32 {
+    let rounded = c as f32;
+    if f64::from(rounded) > c { rounded.next_down() } else { rounded }
 }
