@@ -23,7 +23,8 @@ pub(super) enum Proof {
     Masks,
     /// Also the query-time test at the exact human positions.
     Refined,
-    /// Also, near obstacles, the sub-bin test with the table's exact (shrunken) rectangle.
+    /// Also, near obstacles, the sub-bin test with the table's exact (shrunken) rectangle
+    /// (where the earlier proof's set is at most [`SHARP_WIDTH`] bins wide).
     Sharp,
     /// That test on a lattice finer in θ and s (`fine_proof`).
     Fine,
@@ -31,6 +32,13 @@ pub(super) enum Proof {
 
 /// The query-time proofs in the order a proof thread tries them: cheapest first.
 pub(super) const QUERY_TIME_PROOFS: [Proof; 3] = [Proof::Refined, Proof::Sharp, Proof::Fine];
+
+/// The sharp proof tests only levels where the earlier proof's sets (`within`) hold at most
+/// this many bins (11°): a sharp test removes a bin or two at a passage's edges, which empties
+/// a narrow set, seldom a wide one. Testing fewer levels proves less, never wrongly. The
+/// same decisions on the sweep test's 2000 deviations and on the bench's and the soak's 200
+/// each; instructions on the soak's six slowest −16.5 %, on all 200 −5.2 % (callgrind).
+const SHARP_WIDTH: usize = 8;
 
 /// Levels between two looks at the stop flag and the clock (a query-time level costs a
 /// few microseconds).
@@ -208,6 +216,7 @@ impl Prover<'_> {
             if let Some(w) = within.get(i) {
                 r = and(r, *w);
             }
+            let sharp_here = proof == Proof::Sharp && within.get(i).is_none_or(|w| count(*w) <= SHARP_WIDTH);
             if refined {
                 // A disc tested at level j with slack L cannot block while the human has
                 // moved less than L since (at most ds a level): no need to test it again.
@@ -233,7 +242,7 @@ impl Prover<'_> {
                         }
                         due[b] = next_due;
                     }
-                    if proof != Proof::Sharp || !has(r, b) {
+                    if !sharp_here || !has(r, b) {
                         continue;
                     }
                     // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
