@@ -63,39 +63,27 @@ impl<'a> MotionChecker<'a> {
     }
 
     /// Whether the straight motion `from → to` in (s, θ) is free, given `from`'s certified
-    /// clearance. Returns `to`'s clearance when it is.
+    /// clearance. Returns `to`'s clearance when it is: `to` is checked last, and until then
+    /// the walk counts on the least clearance a check certifies, the margin.
     pub fn motion_free(&mut self, from: State, from_clearance: f64, to: State) -> Option<f64> {
-        let (ds, dtheta) = (to.s - from.s, to.theta - from.theta);
-        let total = self.checker.system().max_point_move(ds, dtheta);
         let m = self.checker.safety_margin();
-        let slack = 0.1 * m;
-        let mut t = 0.0;
-        let mut c = from_clearance;
-        loop {
-            t += (c + m - slack) / total;
-            if t >= 1.0 || t.is_nan() {
-                return self.state_clearance(to);
-            }
-            c = self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta))?;
-        }
+        if self.motion_free_to(from, from_clearance, to, m) { self.state_clearance(to) } else { None }
     }
 
     /// Whether the straight motion `from → to` is free, given both ends' certified clearances
-    /// (for a search that has already checked `to`): the samples are [`Self::motion_free`]'s,
-    /// but `to` is not checked again, and the walk ends as soon as its clearance and the last
-    /// sample's cover the stretch between them. It passes every motion `motion_free` passes,
-    /// with fewer checks.
+    /// (for a search that has already checked `to`): `to` is not checked again, and the walk
+    /// ends as soon as its clearance and the last sample's cover the stretch between them.
+    /// Its samples are a prefix of those [`Self::motion_free`] takes.
     pub fn motion_free_to(&mut self, from: State, from_clearance: f64, to: State, to_clearance: f64) -> bool {
         let (ds, dtheta) = (to.s - from.s, to.theta - from.theta);
         let total = self.checker.system().max_point_move(ds, dtheta);
         let m = self.checker.safety_margin();
         let slack = 0.1 * m;
-        let (mut moved, mut c) = (0.0, from_clearance);
-        // (NaN ends it as `motion_free`'s NaN does: at `to`, already checked.)
-        while moved + c + to_clearance - slack < total {
+        let (mut t, mut c) = (0.0, from_clearance);
+        // (A NaN or zero `total` ends it at once: at `to`.)
+        while t + (c + to_clearance - slack) / total < 1.0 {
             // Short of `to`, whose clearance is at least m.
-            moved += c + m - slack;
-            let t = moved / total;
+            t += (c + m - slack) / total;
             match self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta)) {
                 Some(next) => c = next,
                 None => return false,
