@@ -14,10 +14,13 @@
 //! `CLASS`: certified | refined | proof | band | other (empty: all); `INDICES`: solve these
 //! deviations instead of classing (nothing outside the loop is solved then, unless
 //! `OUTCOMES`); `SECS` (default 5) or `ITERS` (passes over the class) bound the loop;
-//! `OUTCOMES` set: each chosen deviation's status, band checks and time first;
+//! `OUTCOMES` set: each chosen deviation's status, band checks and time first (`plans`: and
+//! its plan and stats, to compare two builds' answers);
 //! `PROOFS=parallel`: the query-time proofs on a second thread (`SweepOptions::parallel_proofs`;
 //! callgrind's `--toggle-collect` then counts only the calling thread's share);
 //! `OBJECTIVE=rotation`: the least-rotation plans (`SweepOptions::objective`).
+//! `POLLUTE_KB`: write that much memory between solves (untimed), so that each starts with
+//! the caches another solve leaves, as in the service and the bench (e.g. 8192);
 //! `TANDEM_BENCH_MAP` picks another map, `CASES` a cases file's deviations on it (e.g. a soak's
 //! slowest) instead of the bench's.
 
@@ -86,10 +89,15 @@ fn main() -> Result<(), Error> {
             let r = sweep.solve(d, &search());
             let us = t.elapsed().as_secs_f64() * 1e6;
             eprintln!("{k}: {:?} band checks {:?}, {us:.0} µs", r.status(), r.stats.band_checks);
+            if let (Some("plans"), PlanOutcome::Found(p)) = (env("OUTCOMES").as_deref(), &r.outcome) {
+                eprintln!("{k}: plan {:?}, {:?}", p.waypoints, r.stats);
+            }
         }
     }
     let secs: f64 = env("SECS").map(|s| s.parse()).transpose()?.unwrap_or(5.0);
     let passes: Option<usize> = env("ITERS").map(|s| s.parse()).transpose()?;
+    // Written between solves, so that each starts with the caches another solve would leave.
+    let mut pollute = vec![0u8; env("POLLUTE_KB").map(|s| s.parse::<usize>()).transpose()?.unwrap_or(0) * 1024];
     let started = Instant::now();
     let mut times = Vec::new();
     let mut pass = 0;
@@ -97,6 +105,10 @@ fn main() -> Result<(), Error> {
         pass += 1;
         for &k in &chosen {
             let d = deviations.get(k).ok_or("an index beyond the deviations")?;
+            for (i, byte) in pollute.iter_mut().enumerate().step_by(64) {
+                *byte = byte.wrapping_add(i as u8);
+            }
+            std::hint::black_box(&pollute);
             let t = Instant::now();
             std::hint::black_box(sweep.solve(d, &search()));
             times.push(t.elapsed().as_secs_f64() * 1e6);

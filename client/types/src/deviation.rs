@@ -151,23 +151,26 @@ impl HumanPath {
         self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
     }
 
-    /// p_h(s) for each of `arc_lengths`, in one pass over the vertices where they do not
-    /// decrease (the sweep asks for ~200 levels a solve, and a binary search each was a
-    /// twentieth of a certified solve, `perf`); the same values as [`Self::point_at`].
-    pub fn points_at(&self, arc_lengths: impl IntoIterator<Item = f64>) -> impl Iterator<Item = Point2<f64>> {
-        let last = self.points.len() - 1;
+    /// Appends p_h(s) for each of `arc_lengths` to `out`, in one pass over the vertices where
+    /// they do not decrease (the sweep asks for ~200 levels a solve, and a binary search each
+    /// was a twentieth of a certified solve, `perf`); the same values as [`Self::point_at`].
+    /// A loop that pushes, not an iterator: collected, the iterator's step was a call per
+    /// point (a tenth of a certified solve's instructions, callgrind).
+    pub fn points_at_into(&self, arc_lengths: impl IntoIterator<Item = f64>, out: &mut Vec<Point2<f64>>) {
+        let (last, length) = (self.points.len() - 1, self.length());
         let mut i = 1;
-        arc_lengths.into_iter().map(move |s| {
-            let s = s.clamp(0.0, self.length());
+        for s in arc_lengths {
+            let s = s.clamp(0.0, length);
             if self.cumulative[i - 1] >= s && i > 1 {
-                return self.point_at(s); // a decrease: not the one-pass order
+                out.push(self.point_at(s)); // a decrease: not the one-pass order
+                continue;
             }
             // Every vertex before i is below s, as point_at's partition point requires.
             while i < last && self.cumulative[i] < s {
                 i += 1;
             }
-            self.on_piece(i, s)
-        })
+            out.push(self.on_piece(i, s));
+        }
     }
 
     /// p_h(0), the human's position when the deviation begins.
@@ -311,7 +314,8 @@ mod tests {
         let increasing = [-1.0, 0.0, 0.0, 1.5, 3.0, 3.0, 5.0, 7.0, 7.0 + 1e-12, 9.5, 11.0, 40.0];
         let shuffled = [5.0, 0.0, 11.0, 3.0, 9.5, -1.0, 7.0];
         for order in [&increasing[..], &shuffled[..]] {
-            let along: Vec<_> = p.points_at(order.iter().copied()).collect();
+            let mut along = Vec::new();
+            p.points_at_into(order.iter().copied(), &mut along);
             let one_by_one: Vec<_> = order.iter().map(|&s| p.point_at(s)).collect();
             assert_eq!(along, one_by_one, "{order:?}");
         }

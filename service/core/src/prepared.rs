@@ -92,8 +92,8 @@ pub type BinMask = [u64; 4];
 
 /// The masks of one cell. See the module docs for what each bit certifies.
 ///
-/// Two cache lines, in the order the sweep reads them: a plan certified on the wide plane
-/// (the common case) reads only the first line of every cell it passes.
+/// Two cache lines: the sweep's certified pass reads the three inner planes of every cell it
+/// passes (the first 96 bytes), the proofs the outer one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 #[repr(C, align(64))]
 pub struct CellMasks {
@@ -172,6 +172,13 @@ struct Tile {
     entries: Box<[CellMasks]>,
     /// Bit x of word y: cell (x, y) of the tile is human blocked.
     human_blocked: Box<[u64; TILE]>,
+}
+
+/// A cell's place among the tiles: its tile's slot and coordinates, and its own in the tile.
+struct TileCell<'a> {
+    slot: &'a OnceLock<Option<Tile>>,
+    tile: (usize, usize),
+    local: (usize, usize),
 }
 
 /// A bit grid over one parity class of the half-cell lattice, padded so that shifted reads
@@ -545,20 +552,55 @@ impl PreparedMap {
     /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it
     /// (builds its tile if needed). Outside the grid: empty masks, human blocked.
     pub fn masks(&self, ix: i64, iy: i64) -> (&CellMasks, bool) {
-        if ix < 0 || iy < 0 || ix >= self.width as i64 || iy >= self.height as i64 {
+        let Some(TileCell { slot, tile: (tx, ty), local: (lx, ly) }) = self.tile_of(ix, iy) else {
             return (CellMasks::EMPTY, true);
-        }
-        let (ix, iy) = (ix as usize, iy as usize);
-        let t = (iy / TILE) * self.tiles_x + ix / TILE;
-        let Some(slot) = self.tiles.get(t) else { return (CellMasks::EMPTY, true) };
-        match slot.get_or_init(|| self.build_tile(ix / TILE, iy / TILE)) {
+        };
+        match slot.get_or_init(|| self.build_tile(tx, ty)) {
             None => (CellMasks::EMPTY, true),
             Some(tile) => {
-                let (lx, ly) = (ix % TILE, iy % TILE);
                 let masks = tile.entries.get(usize::from(tile.index[ly * TILE + lx])).unwrap_or(CellMasks::EMPTY);
                 (masks, tile.human_blocked[ly] >> lx & 1 == 1)
             }
         }
+    }
+
+    /// Starts loading what [`Self::masks`] (where its tile is built: this never builds one)
+    /// and [`Self::point_clearance`] read at each of `points` into the cache, a cell's masks
+    /// once for a run of points in it.
+    pub fn prefetch_along(&self, points: &[Point2<f64>]) {
+        let mut last_cell = None;
+        for &p in points {
+            let (gx, gy) = self.grid_coords(p);
+            let cell = (round_hint(gx - 0.5), round_hint(gy - 0.5));
+            if last_cell != Some(cell)
+                && let Some(TileCell { slot, local: (lx, ly), .. }) = self.tile_of(cell.0, cell.1)
+                && let Some(Some(tile)) = slot.get()
+            {
+                if let Some(masks) = tile.index.get(ly * TILE + lx).and_then(|&k| tile.entries.get(usize::from(k))) {
+                    let line = std::ptr::from_ref(masks).cast::<i8>();
+                    prefetch(line);
+                    prefetch(line.wrapping_add(64));
+                }
+                prefetch(std::ptr::from_ref(&tile.human_blocked[ly]).cast());
+            }
+            last_cell = Some(cell);
+            let (i, j) = (round_hint(2.0 * gx) as usize, round_hint(2.0 * gy) as usize);
+            if i < self.lattice_w
+                && let Some(d) = self.dist.get(j.saturating_mul(self.lattice_w).saturating_add(i))
+            {
+                prefetch(std::ptr::from_ref(d).cast());
+            }
+        }
+    }
+
+    /// Where padded cell (ix, iy) lies among the tiles; `None` outside the grid.
+    fn tile_of(&self, ix: i64, iy: i64) -> Option<TileCell<'_>> {
+        if ix < 0 || iy < 0 || ix >= self.width as i64 || iy >= self.height as i64 {
+            return None;
+        }
+        let (ix, iy) = (ix as usize, iy as usize);
+        let slot = self.tiles.get((iy / TILE) * self.tiles_x + ix / TILE)?;
+        Some(TileCell { slot, tile: (ix / TILE, iy / TILE), local: (ix % TILE, iy % TILE) })
     }
 
     /// Builds every tile now, on up to two threads (the service calls this at start so that
@@ -857,6 +899,29 @@ pub fn bin_of(theta: f64) -> (usize, f64) {
     let local = (theta + PI).rem_euclid(TAU) / BIN_WIDTH;
     let b = (local.floor().max(0.0) as usize).min(BINS - 1);
     (b, (local - b as f64 - 0.5) * BIN_WIDTH)
+}
+
+/// x rounded to an integer where 0 ≤ x < 2⁵¹, in two instructions (adding 2⁵² leaves the
+/// integer in the mantissa), and a meaningless value elsewhere: enough for a cache hint,
+/// whose index is bounds-checked anyway. Rust's saturating `as` casts cost ~6 instructions
+/// each, about 30 % of [`PreparedMap::prefetch_along`]'s (callgrind).
+fn round_hint(x: f64) -> i64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    (x + TWO_52).to_bits().wrapping_sub(TWO_52.to_bits()) as i64
+}
+
+/// A hint to load the cache line holding `p`; never reads `p` (a no-op off x86-64).
+#[inline(always)]
+pub(crate) fn prefetch(p: *const i8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE is part of the x86-64 baseline, and a prefetch never faults or reads into
+    // the program: it only hints the cache, whatever the address.
+    #[allow(unsafe_code)]
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// In-place transpose of a 64 × 64 bit matrix (row i = word i, column j = bit j).

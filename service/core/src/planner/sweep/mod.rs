@@ -869,8 +869,18 @@ impl<'a> Sweep<'a> {
     fn segments(&mut self, deviation: &Deviation, lv: &Levels, work: &mut Work) -> Result<(), f64> {
         let prepared = self.prepared.get();
         let path = deviation.path();
+        // What this pass writes and reads, asked of the memory up front: the buffers (a band
+        // solve before may have evicted them), then every level's cell masks and distance
+        // (random reads in a preparation of tens of MB). The loads overlap instead of
+        // stalling one level at a time.
         self.points.clear();
-        self.points.extend(path.points_at((0..=lv.n).map(|i| lv.s(i))));
+        self.seg.clear();
+        self.reach.clear();
+        prefetch_spare(&mut self.seg, lv.n);
+        prefetch_spare(&mut self.points, lv.n + 1);
+        prefetch_spare(&mut self.reach, lv.n + 1);
+        path.points_at_into((0..=lv.n).map(|i| lv.s(i)), &mut self.points);
+        prepared.prefetch_along(&self.points);
         human_along_path(prepared, path, lv, &self.points, self.checker.system().human_radius, work)?;
 
         let res = prepared.resolution();
@@ -881,7 +891,6 @@ impl<'a> Sweep<'a> {
             ((floor_to_i64(x - eps), floor_to_i64(y - eps)), (floor_to_i64(x + eps), floor_to_i64(y + eps)))
         };
         self.spans.clear();
-        self.seg.clear();
         let mut between = InnerVertices::new(path);
         let mut here = corners(self.points[0]);
         let mut recent = RecentCells::default();
@@ -949,15 +958,15 @@ impl<'a> Sweep<'a> {
     /// reached (n: the goal).
     fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
         self.reach.clear();
-        self.reach.resize(lv.n + 1, [0; 4]);
-        self.reach[0] = single(lv.b0);
-        for i in 0..lv.n {
-            let mask = self.seg[i][plane];
-            let next = if i == 0 { start_set(lv, mask) } else { dilate_within(self.reach[i], lv.m, mask) };
+        let mut here = single(lv.b0);
+        self.reach.push(here);
+        for (i, seg) in self.seg[..lv.n].iter().enumerate() {
+            let next = if i == 0 { start_set(lv, seg[plane]) } else { dilate_within(here, lv.m, seg[plane]) };
             if is_empty(next) {
                 return i;
             }
-            self.reach[i + 1] = next;
+            self.reach.push(next);
+            here = next;
         }
         lv.n
     }
@@ -997,20 +1006,8 @@ impl<'a> Sweep<'a> {
         for i in 1..lv.n {
             // The nearest bin that a certified step reaches (every bin swept from `here` set in
             // the segment's mask) and from which S is still reachable.
-            let (here, seg, next) = (self.bins[i], self.seg[i][plane], self.reach[i + 1]);
-            let mut chosen = here;
-            let mut open = [has(seg, here); 2];
-            'search: for d in 0..=lv.m as i64 {
-                for (open, sign) in open.iter_mut().zip([1i64, -1]) {
-                    let b = wrap_bin(here as i64 + sign * d);
-                    *open &= has(seg, b);
-                    if *open && has(next, b) {
-                        chosen = b;
-                        break 'search;
-                    }
-                }
-            }
-            self.bins.push(chosen);
+            let step = greedy_step(self.bins[i], lv.m, self.seg[i][plane], self.reach[i + 1]);
+            self.bins.push(step);
         }
     }
 
@@ -1072,6 +1069,43 @@ impl<'a> Sweep<'a> {
         }
         Plan { waypoints }
     }
+}
+
+/// Reserves room for `count` more elements in `v` and hints the cache to load the lines they
+/// will be written to.
+fn prefetch_spare<T>(v: &mut Vec<T>, count: usize) {
+    v.reserve(count);
+    let spare = &v.spare_capacity_mut()[..count];
+    let (start, bytes) = (spare.as_ptr().cast::<i8>(), std::mem::size_of_val(spare));
+    for offset in (0..bytes).step_by(64) {
+        crate::prepared::prefetch(start.wrapping_add(offset));
+    }
+}
+
+/// The bin a greedy step from bin `here` takes: `here` itself, else the nearest of the bins
+/// up to `m` away (the higher side first at equal distance) that is in `next` and whose
+/// sweep from `here` lies in `mask`; `here` when there is none.
+fn greedy_step(here: usize, m: usize, mask: BinMask, next: BinMask) -> usize {
+    if !has(mask, here) || has(next, here) {
+        return here;
+    }
+    let (mut up, mut down) = (true, true);
+    for d in 1..=m {
+        let b = (here + d) % BINS;
+        up &= has(mask, b);
+        if up && has(next, b) {
+            return b;
+        }
+        let b = (here + BINS - d % BINS) % BINS;
+        down &= has(mask, b);
+        if down && has(next, b) {
+            return b;
+        }
+        if !(up || down) {
+            break;
+        }
+    }
+    here
 }
 
 /// Where the proofs take their turns in the band's search.
