@@ -963,6 +963,17 @@ mod tests {
     }
 
     #[test]
+    fn round_hint_rounds_in_range_and_leaves_the_grid_elsewhere() {
+        for (x, r) in [(0.0, 0), (0.49, 0), (0.51, 1), (3.4, 3), (1234.6, 1235), (2e15, 2_000_000_000_000_000)] {
+            assert_eq!(round_hint(x), r, "{x}");
+        }
+        // Below −0.5, NaN and beyond 2⁵¹: negative or beyond any grid, never a valid index.
+        for x in [-0.6, -1.0, -1e9, -1e300, f64::NAN, f64::NEG_INFINITY, f64::INFINITY, 1e300] {
+            assert!(!(0..1 << 51).contains(&round_hint(x)), "{x}: {}", round_hint(x));
+        }
+    }
+
+    #[test]
     fn bins_cover_the_circle() {
         for t in [-PI, -1.0, 0.0, 0.5 * BIN_WIDTH, 3.0, PI - 1e-12, 7.0, -20.0] {
             let (b, f) = bin_of(t);

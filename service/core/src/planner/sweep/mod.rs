@@ -77,12 +77,12 @@
 //! proof, so the caller searches on when it finds none.
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
-//! --bench core -- sweep`, per-query p50 of four runs on the 2-core VM, whose speed moves by
-//! a third between runs): about half are certified by the masks (40–54 µs, ~169 000
-//! instructions), a tenth proven by them (~157 000), a quarter certified at query time
-//! (0.17–0.24 ms), a sixth left to the band (0.9–1.3 ms), and one undecided (the whole band
-//! budget, 14–17 ms). `benches/examples/sweep_classes.rs` solves one class in a loop, for
-//! profilers.
+//! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM, whose speed moves by
+//! a third between runs): about half are certified by the masks (~29 µs, ~174 000
+//! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
+//! (~165 000), a quarter certified at query time (0.14–0.15 ms), a sixth left to the band
+//! (0.74–0.75 ms), and one undecided (the whole band budget, ~13 ms).
+//! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
 use super::{NoPlanReason, PlanOutcome, PlanResult, Search, Timing};
