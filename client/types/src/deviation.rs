@@ -154,8 +154,8 @@ impl HumanPath {
     /// Appends p_h(s) for each of `arc_lengths` to `out`, in one pass over the vertices where
     /// they do not decrease (the sweep asks for ~200 levels a solve, and a binary search each
     /// was a twentieth of a certified solve, `perf`); the same values as [`Self::point_at`].
-    /// A loop that pushes, not an iterator: collected, the iterator's step was a call per
-    /// point (a tenth of a certified solve's instructions, callgrind).
+    /// A loop that pushes, not an iterator: collected, the iterator's step was an
+    /// out-of-line call per point (callgrind).
     pub fn points_at_into(&self, arc_lengths: impl IntoIterator<Item = f64>, out: &mut Vec<Point2<f64>>) {
         let (last, length) = (self.points.len() - 1, self.length());
         let mut i = 1;
