@@ -760,7 +760,7 @@ impl PreparedMap {
             let sys = &self.system;
             let (hl, hw) = (0.5 * sys.table_length, 0.5 * sys.table_width);
             let erosion = self.table_lever * delta + 1e-5;
-            let center = p + 0.5 * sys.pivot_distance * u;
+            let center = sys.table_center_at(p, u);
             if hl <= erosion || hw <= erosion {
                 return 0.0;
             }

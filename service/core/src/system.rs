@@ -74,6 +74,17 @@ impl SystemParams {
     pub fn max_point_move(&self, ds: f64, dtheta: f64) -> f64 {
         ds.abs() + self.reach() * dtheta.abs()
     }
+
+    /// The robot's pivot p_h + L·u with the human's at `human` and the unit heading `u` (for
+    /// callers that already have the heading: it costs a `sin_cos`).
+    pub fn robot_at(&self, human: Point2<f64>, u: Vector2<f64>) -> Point2<f64> {
+        human + self.pivot_distance * u
+    }
+
+    /// The table's centre (the pivots' midpoint) with the human at `human`, heading `u`.
+    pub fn table_center_at(&self, human: Point2<f64>, u: Vector2<f64>) -> Point2<f64> {
+        human + 0.5 * self.pivot_distance * u
+    }
 }
 
 /// A configuration q = (p_h, θ): the human's pivot and the direction from human to robot.
@@ -98,12 +109,12 @@ impl Configuration {
 
     /// The robot's pivot p_r = p_h + L·(cos θ, sin θ).
     pub fn robot(&self, system: &SystemParams) -> Point2<f64> {
-        self.human + system.pivot_distance * self.heading()
+        system.robot_at(self.human, self.heading())
     }
 
     /// The centre of the table (the pivots' midpoint).
     pub fn table_center(&self, system: &SystemParams) -> Point2<f64> {
-        self.human + 0.5 * system.pivot_distance * self.heading()
+        system.table_center_at(self.human, self.heading())
     }
 }
 

@@ -311,7 +311,7 @@ impl CollisionChecker {
     fn lower_bound_along(&self, human: Point2<f64>, dir: Vector2<f64>) -> f64 {
         let s = &self.system;
         let mut c = self.point_clearance(human) - s.human_radius;
-        c = c.min(self.point_clearance(human + s.pivot_distance * dir) - s.robot_radius);
+        c = c.min(self.point_clearance(s.robot_at(human, dir)) - s.robot_radius);
         for &(offset, r) in &self.table_circles {
             if c <= 0.0 {
                 break;
@@ -360,7 +360,7 @@ impl CollisionChecker {
     /// above the margin. The motion check steps by it.
     fn narrow_clearance(&self, human: Point2<f64>, dir: Vector2<f64>) -> Option<f64> {
         let s = &self.system;
-        let (robot, table) = (human + s.pivot_distance * dir, human + 0.5 * s.pivot_distance * dir);
+        let (robot, table) = (s.robot_at(human, dir), s.table_center_at(human, dir));
         if self.center_blocked(human) || self.center_blocked(robot) || self.center_blocked(table) {
             return None;
         }
