@@ -21,6 +21,7 @@
 //! `OBJECTIVE=rotation`: the least-rotation plans (`SweepOptions::objective`).
 //! `POLLUTE_KB`: write that much memory between solves (untimed), so that each starts with
 //! the caches another solve leaves, as in the service and the bench (e.g. 8192);
+//! `PER_INDEX` set: each chosen deviation's own p50 over the passes too;
 //! `TANDEM_BENCH_MAP` picks another map, `CASES` a cases file's deviations on it (e.g. a soak's
 //! slowest) instead of the bench's.
 
@@ -112,6 +113,14 @@ fn main() -> Result<(), Error> {
             let t = Instant::now();
             std::hint::black_box(sweep.solve(d, &search()));
             times.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    if env("PER_INDEX").is_some() {
+        for (j, &k) in chosen.iter().enumerate() {
+            let mine: Vec<f64> = times.iter().skip(j).step_by(chosen.len()).copied().collect();
+            if let Some(t) = Tail::of(&mine) {
+                eprintln!("{k}: p50 {:.1} µs", t.p50);
+            }
         }
     }
     if let Some(t) = Tail::of(&times) {

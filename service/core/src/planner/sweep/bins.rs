@@ -18,6 +18,13 @@ pub(crate) fn has(m: BinMask, b: usize) -> bool {
 pub(super) fn and(a: BinMask, b: BinMask) -> BinMask {
     [a[0] & b[0], a[1] & b[1], a[2] & b[2], a[3] & b[3]]
 }
+pub(super) fn or(a: BinMask, b: BinMask) -> BinMask {
+    [a[0] | b[0], a[1] | b[1], a[2] | b[2], a[3] | b[3]]
+}
+/// The bins of `a` not in `b`.
+pub(super) fn and_not(a: BinMask, b: BinMask) -> BinMask {
+    [a[0] & !b[0], a[1] & !b[1], a[2] & !b[2], a[3] & !b[3]]
+}
 pub(super) fn count(m: BinMask) -> usize {
     m.iter().map(|w| w.count_ones() as usize).sum()
 }

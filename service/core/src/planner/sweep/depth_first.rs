@@ -8,7 +8,11 @@
 //! path: depth first, stay-first, certifies only the steps along it and the dead ends it
 //! backs out of, and each state is entered at most once, so it never does more work than
 //! the forward sets would. Where no plan exists it visits every reachable state once, as
-//! they would.
+//! they would. What it does not bound is the work it throws away: a search stay-first into a
+//! long dead end certifies each state of it before it backs out, and on the bench's willow
+//! deviations some took 4 600–29 500 iterations. Past `REFINED_PROBE` expansions the
+//! query-time refinement therefore hands a plane to the forward sets (`refined_sets`), which
+//! take the same plan in this search's order.
 //!
 //! **Resolution.** States are orientations θ_f = −π + (f + ½)·w/r on a lattice `r` times
 //! finer than the bins (r = 1: the bin centres), at the inner levels; a step turns by at
@@ -328,7 +332,7 @@ impl Sweep<'_> {
     }
 
     /// The query-time clearance bound of segment i and bin b (cached per solve).
-    fn bound(&mut self, i: usize, b: usize, whole_bin: bool) -> f64 {
+    pub(super) fn bound(&mut self, i: usize, b: usize, whole_bin: bool) -> f64 {
         let cache = if whole_bin { &mut self.clb } else { &mut self.clb_stay };
         if let Some(known) = cache.get(i, b) {
             return known;

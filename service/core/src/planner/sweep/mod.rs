@@ -42,10 +42,14 @@
 //! sharpened at the exact human positions. The inner lattice is searched depth first
 //! (`depth_first`) with a step certified where the masks or the query-time bound hold
 //! ([`PreparedMap::inner_clearance`]: no cell radius, exact lattice rounding), at the margin
-//! and then at 0. The outer propagation runs again with the human at the exact position of
-//! each level, testing discs inscribed in the table's corners too
-//! ([`PreparedMap::outer_disc_slack`]), on the bins from which the end is still reachable by
-//! the masks, and a disc only where the human has moved farther than its last test's slack.
+//! and then at 0. A search that takes more than `REFINED_PROBE` expansions on a plane hands
+//! it to the forward sets with the same rule (`refined_sets`): they compute a bound only for
+//! the bins a reachable state may sweep, and take the search's own plan at a bounded cost
+//! (the search's dead ends made 12 of the bench's 48 such solves take 0.6–1.3 ms). The
+//! outer propagation runs again with the human at the exact position of each level, testing
+//! discs inscribed in the table's corners too ([`PreparedMap::outer_disc_slack`]), on the
+//! bins from which the end is still reachable by the masks, and a disc only where the human
+//! has moved farther than its last test's slack.
 //!
 //! **Band.** Where that fails too, the configurations that decide are neither certainly
 //! free nor certainly blocked. The inner lattice is searched depth first again with a 1 mm
@@ -104,10 +108,12 @@ mod depth_first;
 mod fine_proof;
 mod least_cost;
 mod proofs;
+mod refined_sets;
 
 use bins::*;
 use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
 use proofs::{Proof, Prover};
+use refined_sets::SetsEnd;
 
 /// Settings of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -254,6 +260,11 @@ pub struct Sweep<'a> {
     clb_stay: BoundCache,
     /// Forward sets R_i per inner level, then the controllable part of them.
     reach: Vec<BinMask>,
+    /// The query-time refinement's sets (`refined_sets`): per inner segment the bins
+    /// certified over their whole width, and (from segment 1) the bins certified at their
+    /// centre only.
+    whole: Vec<BinMask>,
+    stay: Vec<BinMask>,
     /// Chosen bin per level.
     bins: Vec<usize>,
     /// Per level and bin: the least cost (bins) still needed to reach S
@@ -321,6 +332,17 @@ impl Levels {
 /// to 37 000 in vain first.
 const REFINED_PAUSE: u64 = 4000;
 
+/// Expansions of the query-time refinement's search on a plane before the forward sets take
+/// over. Most refined plans need fewer; the bench's searches that needed more took
+/// 0.6–1.3 ms, the sets 0.3–0.6 ms. Of the bench's 48 refined solves, 3 now pay for both
+/// (up to 0.11 ms more); with 1 000, 11 did.
+const REFINED_PROBE: u64 = 2000;
+
+/// Most bounds the query-time refinement's forward sets compute on a plane before the
+/// depth-first search goes on instead (~0.25 µs a bound). On the bench's and the soak's 200
+/// the sets ran 78 times, needed at most 1 904 and never reached this.
+const REFINED_SET_BOUNDS: u64 = 6000;
+
 /// Exact steps a band search checks before it pauses for the next proof.
 const BAND_PROBE_CHECKS: u64 = 1000;
 
@@ -366,6 +388,8 @@ impl<'a> Sweep<'a> {
             clb: BoundCache::default(),
             clb_stay: BoundCache::default(),
             reach: Vec::new(),
+            whole: Vec::new(),
+            stay: Vec::new(),
             bins: Vec::new(),
             to_go: Vec::new(),
             visited: Vec::new(),
@@ -471,10 +495,12 @@ impl<'a> Sweep<'a> {
     /// clearance in `work`). Err: the deepest level reached, and why it ended (the time
     /// budget ends it at once; a proof at the pause, in `work.early`, too).
     ///
-    /// With `pausing`, a search that has not found a plan after `REFINED_PAUSE` expansions
-    /// (of both planes) pauses for the proofs ([`Self::early_proofs`]) and, where they prove
-    /// nothing, goes on narrowed by their sets: a search that long usually ends without a
-    /// plan.
+    /// A search that has not found a plan after `REFINED_PROBE` expansions on a plane hands
+    /// it to the forward sets (`refined_sets`), which decide it at a bounded cost (unless
+    /// they run past `REFINED_SET_BOUNDS` bounds; then the search goes on). With `pausing`,
+    /// a search that has not found a plan after `REFINED_PAUSE` expansions (of both planes)
+    /// pauses for the proofs ([`Self::early_proofs`]) and, where they prove nothing, goes on
+    /// narrowed by their sets: a search that long usually ends without a plan.
     fn refined_plan(
         &mut self,
         deviation: &Deviation,
@@ -491,36 +517,49 @@ impl<'a> Sweep<'a> {
         let paused_at = work.iterations + REFINED_PAUSE;
         for (plane, threshold) in [(1usize, margin), (0, 0.0)] {
             let mut resume = false;
-            loop {
-                let pause =
+            // (Following a prediction, the search alone: the sets do not aim.)
+            let mut sets_tried = !self.preferred.is_empty();
+            let found = loop {
+                let mut pause =
                     if pausing && work.early.is_none() { paused_at.saturating_sub(work.iterations) } else { u64::MAX };
-                match self.depth_first(
-                    deviation,
-                    lv,
-                    Tier::Bound { plane, tau: threshold, pause, resume },
-                    search,
-                    work,
-                ) {
-                    Ok(()) => {
-                        let robot = self.certified_clearance(lv, threshold, margin, wide, true);
-                        work.min_clearance = robot.min(work.human_clearance);
-                        return Ok(self.plan(deviation, lv));
-                    }
+                if !sets_tried {
+                    pause = pause.min(REFINED_PROBE);
+                }
+                let tier = Tier::Bound { plane, tau: threshold, pause, resume };
+                match self.depth_first(deviation, lv, tier, search, work) {
+                    Ok(()) => break true,
                     Err(end) if end.reason == NoPlanReason::TimeBudget => {
                         return Err(DeadEnd { deepest: deepest.max(end.deepest), reason: end.reason });
                     }
                     Err(end) if end.reason == NoPlanReason::IterationBudget => {
                         deepest = deepest.max(end.deepest);
+                        resume = true;
+                        if !sets_tried {
+                            sets_tried = true;
+                            match self.refined_sets(deviation, lv, (plane, threshold), REFINED_SET_BOUNDS, search, work)
+                            {
+                                SetsEnd::Reached => break true,
+                                SetsEnd::Blocked { deepest: d } => {
+                                    deepest = deepest.max(d);
+                                    break false;
+                                }
+                                SetsEnd::Unfinished => continue,
+                            }
+                        }
                         if self.early_proofs(deviation, lv, search, work).proven.is_some() {
                             return Err(DeadEnd { deepest, reason: NoPlanReason::Undecided });
                         }
-                        resume = true;
                     }
                     Err(end) => {
                         deepest = deepest.max(end.deepest);
-                        break;
+                        break false;
                     }
                 }
+            };
+            if found {
+                let robot = self.certified_clearance(lv, threshold, margin, wide, true);
+                work.min_clearance = robot.min(work.human_clearance);
+                return Ok(self.plan(deviation, lv));
             }
         }
         Err(DeadEnd { deepest, reason: NoPlanReason::Undecided })
@@ -991,18 +1030,7 @@ impl<'a> Sweep<'a> {
         }
         self.bins.clear();
         self.bins.push(lv.b0);
-        // Level 1: the start's successors, nearest to θ0 first.
-        let first = and(self.reach[1], start_set(lv, self.seg[0][plane]));
-        let mut best = lv.b0;
-        let mut best_cost = f64::INFINITY;
-        for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
-            let b = wrap_bin(lv.b0 as i64 + j);
-            let cost = (j as f64 * BIN_WIDTH - lv.f).abs();
-            if has(first, b) && cost < best_cost {
-                (best, best_cost) = (b, cost);
-            }
-        }
-        self.bins.push(best);
+        self.bins.push(nearest_first_step(lv, and(self.reach[1], start_set(lv, self.seg[0][plane]))));
         for i in 1..lv.n {
             // The nearest bin that a certified step reaches (every bin swept from `here` set in
             // the segment's mask) and from which S is still reachable.
@@ -1106,6 +1134,19 @@ fn greedy_step(here: usize, m: usize, mask: BinMask, next: BinMask) -> usize {
         }
     }
     here
+}
+
+/// Of the level-1 bins in `first`, the one nearest θ0 (the start's least rotation).
+fn nearest_first_step(lv: &Levels, first: BinMask) -> usize {
+    let mut best = (lv.b0, f64::INFINITY);
+    for j in -(lv.m as i64 + 1)..=(lv.m as i64 + 1) {
+        let b = wrap_bin(lv.b0 as i64 + j);
+        let cost = (j as f64 * BIN_WIDTH - lv.f).abs();
+        if has(first, b) && cost < best.1 {
+            best = (b, cost);
+        }
+    }
+    best.0
 }
 
 /// Where the proofs take their turns in the band's search.
