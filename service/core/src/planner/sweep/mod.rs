@@ -1034,7 +1034,7 @@ impl<'a> Sweep<'a> {
         for i in 1..lv.n {
             // The nearest bin that a certified step reaches (every bin swept from `here` set in
             // the segment's mask) and from which S is still reachable.
-            let step = greedy_step(self.bins[i], lv.m, self.seg[i][plane], self.reach[i + 1]);
+            let step = greedy_step(self.bins[i], lv.m, self.seg[i][plane], self.reach[i + 1], 1);
             self.bins.push(step);
         }
     }
@@ -1111,25 +1111,28 @@ fn prefetch_spare<T>(v: &mut Vec<T>, count: usize) {
 }
 
 /// The bin a greedy step from bin `here` takes: `here` itself, else the nearest of the bins
-/// up to `m` away (the higher side first at equal distance) that is in `next` and whose
-/// sweep from `here` lies in `mask`; `here` when there is none.
-fn greedy_step(here: usize, m: usize, mask: BinMask, next: BinMask) -> usize {
+/// up to `m` away (`sign`'s side first at equal distance) that is in `next` and whose sweep
+/// from `here` lies in `mask`; `here` when there is none. (Off `mask`, only a step that
+/// keeps its bin can be certified, so it stays.)
+fn greedy_step(here: usize, m: usize, mask: BinMask, next: BinMask, sign: i64) -> usize {
     if !has(mask, here) || has(next, here) {
         return here;
     }
-    let (mut up, mut down) = (true, true);
-    for d in 1..=m {
-        let b = (here + d) % BINS;
-        up &= has(mask, b);
-        if up && has(next, b) {
+    let (mut first, mut second) = (true, true);
+    // (The wrap-around as a mask: BINS is a power of two and m ≤ BINS / 4.)
+    let bin = |d: i64| (here as i64 + BINS as i64 + d) as usize & (BINS - 1);
+    for d in 1..=m as i64 {
+        let b = bin(sign * d);
+        first &= has(mask, b);
+        if first && has(next, b) {
             return b;
         }
-        let b = (here + BINS - d % BINS) % BINS;
-        down &= has(mask, b);
-        if down && has(next, b) {
+        let b = bin(-sign * d);
+        second &= has(mask, b);
+        if second && has(next, b) {
             return b;
         }
-        if !(up || down) {
+        if !(first || second) {
             break;
         }
     }

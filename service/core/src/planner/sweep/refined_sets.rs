@@ -17,11 +17,12 @@
 //! bounds bounds the sets' cost where many states stay reachable without the masks; past
 //! it, the search goes on.
 
-use super::bins::{and, and_not, bits, dilate_within, grow1, has, is_empty, or, set, signed, single, wrap_bin};
+use super::bins::{and, and_not, bits, dilate_within, grow1, is_empty, or, set, signed, single};
 use super::depth_first::Grid;
-use super::{Levels, Sweep, Work, nearest_first_step, start_range, start_set};
+use super::{Levels, Sweep, Work, greedy_step, nearest_first_step, start_range, start_set};
 use crate::deviation::Deviation;
 use crate::planner::Search;
+use crate::prepared::BinMask;
 use std::time::Instant;
 
 /// How the forward sets ended.
@@ -66,7 +67,7 @@ impl Sweep<'_> {
             let here = self.reach[i];
             let masks = self.seg[i][plane];
             let mut whole = masks;
-            let mut certify = |sweep: &mut Self, bins: [u64; 4], whole: &mut [u64; 4]| {
+            let mut certify = |sweep: &mut Self, bins: BinMask, whole: &mut BinMask| {
                 for b in bits(and_not(bins, masks)) {
                     bounds += 1;
                     if sweep.bound(i, b, true) > tau {
@@ -141,35 +142,15 @@ impl Sweep<'_> {
         self.bins.push(lv.b0);
         self.bins.push(nearest_first_step(lv, and(self.reach[1], start_set(lv, self.whole[0]))));
         for i in 1..lv.n {
+            // The search's order (`next_turn`): keep the bin, then one bin the previous
+            // step's way, one the other way, two, …; so the walk takes the search's plan,
+            // the first in that order through the lattice. (A kept bin off `whole` is
+            // certified at its centre, or the state would not be controllable.)
             let (here, before) = (self.bins[i], self.bins[i - 1]);
-            let step = self.walk_step(i, here, if signed(here, before) < 0 { -1 } else { 1 }, lv.m);
-            self.bins.push(step);
+            let sign = if signed(here, before) < 0 { -1 } else { 1 };
+            self.bins.push(greedy_step(here, lv.m, self.whole[i], self.reach[i + 1], sign));
         }
         self.grid = Grid::new(1, theta0);
-    }
-
-    /// The first certified step of segment i from bin `here` into the controllable set, in
-    /// the depth-first search's order (`next_turn`): keep the bin, then one bin `sign`'s way,
-    /// one the other way, two, …. The walk thus takes the search's own plan: the first, in
-    /// that order, of the plans through the lattice.
-    fn walk_step(&self, i: usize, here: usize, sign: i64, m: usize) -> usize {
-        let (whole, after) = (self.whole[i], self.reach[i + 1]);
-        if has(after, here) && (has(whole, here) || has(self.stay[i - 1], here)) {
-            return here;
-        }
-        // A turn sweeps whole bins from `here` on; each side is cut at its first gap.
-        let mut open = [has(whole, here); 2];
-        for d in 1..=m as i64 {
-            for (side, dir) in [(0, sign), (1, -sign)] {
-                let b = wrap_bin(here as i64 + dir * d);
-                open[side] &= has(whole, b);
-                if open[side] && has(after, b) {
-                    return b;
-                }
-            }
-        }
-        // (Not reached: a controllable state has a certified step into the next set.)
-        here
     }
 }
 
