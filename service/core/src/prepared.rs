@@ -637,8 +637,11 @@ impl PreparedMap {
     fn lattice_distance(&self, x: Point2<f64>) -> (f64, f64) {
         let half = 0.5 * self.res;
         let (fx, fy) = ((x.x - self.origin.x) / half, (x.y - self.origin.y) / half);
-        // Nearest lattice point (no libm rounding: the default target lacks SSE4.1).
-        let (i, j) = (floor_to_i64(fx + 0.5), floor_to_i64(fy + 0.5));
+        // Nearest lattice point (no libm rounding: the default target lacks SSE4.1), ties to
+        // even; any lattice point gives a valid bound, and a value off the grid fails the
+        // range test. Two `floor_to_i64` here cost 5.4 % of the sweep's instructions on the
+        // bench's 200 (callgrind).
+        let (i, j) = (round_hint(fx), round_hint(fy));
         if !(i >= 0 && j >= 0 && i < self.lattice_w as i64 && j < self.lattice_h as i64) {
             return (0.0, 0.0);
         }
@@ -901,9 +904,9 @@ pub fn bin_of(theta: f64) -> (usize, f64) {
     (b, (local - b as f64 - 0.5) * BIN_WIDTH)
 }
 
-/// x rounded to an integer where 0 ≤ x < 2⁵¹, in two instructions (adding 2⁵² leaves the
-/// integer in the mantissa), and a meaningless value elsewhere: enough for a cache hint,
-/// whose index is bounds-checked anyway. Rust's saturating `as` casts cost ~6 instructions
+/// x rounded to an integer (ties to even) where −0.5 ≤ x < 2⁵¹, in two instructions (adding
+/// 2⁵² leaves the integer in the mantissa), and elsewhere a value outside 0..2⁵¹: enough for
+/// an index that is range-checked anyway. Rust's saturating `as` casts cost ~6 instructions
 /// each, about 30 % of [`PreparedMap::prefetch_along`]'s (callgrind).
 fn round_hint(x: f64) -> i64 {
     const TWO_52: f64 = 4_503_599_627_370_496.0;

@@ -232,7 +232,7 @@ impl Prover<'_> {
                             let l = prepared.outer_disc_slack(p, b, c);
                             (bin_slack[c], bin_tested[c]) = (l, i);
                             // Untested while l − (j − i)·ds > 0, i.e. for j < i + l/ds.
-                            *retest = if l > 0.0 { i + (l / ds).min(1e9).ceil() as usize } else { i + 1 };
+                            *retest = if l > 0.0 { i + ceil_levels(l / ds) } else { i + 1 };
                             next_due = next_due.min(*retest);
                             if l < 0.0 {
                                 // (Due again at i + 1, the earliest: the other discs need not count.)
@@ -271,5 +271,27 @@ impl Prover<'_> {
             narrowest = narrowest.min(count(r));
         }
         ProofRun::new(n, false, narrowest)
+    }
+}
+
+/// ⌈x⌉ for a slack in levels x > 0, at most 10⁹: `f64::ceil` is a library call on the
+/// default x86-64 target (no SSE4.1): 3.2 % of a band solve's instructions (callgrind);
+/// a truncation is one instruction.
+fn ceil_levels(x: f64) -> usize {
+    let x = x.min(1e9);
+    let t = x as u32;
+    t as usize + usize::from(f64::from(t) < x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ceil_levels;
+
+    #[test]
+    fn ceil_levels_is_the_ceiling_capped_at_a_billion() {
+        for x in [1e-12, 0.3, 0.999_999_9, 1.0, 1.000_000_1, 2.5, 7.0, 123_456.000_1, 1e9 - 0.5, 1e9, 3e9, 1e300] {
+            assert_eq!(ceil_levels(x), x.min(1e9).ceil() as usize, "{x}");
+        }
+        assert_eq!(ceil_levels(f64::INFINITY), 1_000_000_000);
     }
 }
