@@ -642,7 +642,8 @@ impl PreparedMap {
         // range test. Two `floor_to_i64` here cost 5.4 % of the sweep's instructions on the
         // bench's 200 (callgrind).
         let (i, j) = (round_hint(fx), round_hint(fy));
-        if !(i >= 0 && j >= 0 && i < self.lattice_w as i64 && j < self.lattice_h as i64) {
+        // (A negative index is past any width as unsigned: one test a coordinate.)
+        if !((i as u64) < self.lattice_w as u64 && (j as u64) < self.lattice_h as u64) {
             return (0.0, 0.0);
         }
         let d = self.dist.get(j as usize * self.lattice_w + i as usize).map_or(0.0, |&d| f64::from(d));

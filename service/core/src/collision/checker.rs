@@ -311,12 +311,12 @@ impl CollisionChecker {
     fn lower_bound_along(&self, human: Point2<f64>, dir: Vector2<f64>) -> f64 {
         let s = &self.system;
         let mut c = self.point_clearance(human) - s.human_radius;
-        c = c.min(self.point_clearance(s.robot_at(human, dir)) - s.robot_radius);
+        c = smaller(c, self.point_clearance(s.robot_at(human, dir)) - s.robot_radius);
         for &(offset, r) in &self.table_circles {
             if c <= 0.0 {
                 break;
             }
-            c = c.min(self.point_clearance(human + offset * dir) - r);
+            c = smaller(c, self.point_clearance(human + offset * dir) - r);
         }
         c
     }
@@ -375,7 +375,7 @@ impl CollisionChecker {
         let known = self
             .table_circles
             .iter()
-            .fold(f64::INFINITY, |k, &(offset, r)| k.min(self.point_clearance(human + offset * dir) - r));
+            .fold(f64::INFINITY, |k, &(offset, r)| smaller(k, self.point_clearance(human + offset * dir) - r));
         if known < c {
             c = self.table_boundary_clearance(table, dir, c)?;
         }
@@ -388,11 +388,11 @@ impl CollisionChecker {
         let reach = r + limit + h;
         let mut best = limit;
         let free = self.tiles.for_each_near(self, p, reach, reach, |cell| {
-            let dx = ((p.x - cell[0]).abs() - h).max(0.0);
-            let dy = ((p.y - cell[1]).abs() - h).max(0.0);
+            let dx = larger((p.x - cell[0]).abs() - h, 0.0);
+            let dy = larger((p.y - cell[1]).abs() - h, 0.0);
             // (`sqrt`, not libm's `hypot`, 3 % of a band solve: nothing overflows at map scales.)
             let clearance = (dx * dx + dy * dy).sqrt() - r;
-            best = best.min(clearance);
+            best = smaller(best, clearance);
             clearance > self.margin
         });
         free.then_some(best)
@@ -413,7 +413,7 @@ impl CollisionChecker {
         let near = |tile: [f64; 2], half: f64| rect_square_inflation_gap(center, u, hl, hw, &tile, half) <= limit;
         let free = self.tiles.for_each_near_pruned(self, center, ex + grow, ey + grow, near, |c| {
             let gap = rect_square_inflation_gap(center, u, hl, hw, c, h);
-            best = best.min(gap);
+            best = smaller(best, gap);
             gap > self.margin
         });
         free.then_some(best)
@@ -424,8 +424,8 @@ impl CollisionChecker {
         let h = 0.5 * self.res;
         let reach = r + h;
         self.tiles.for_each_near(self, c, reach, reach, |cell| {
-            let dx = ((c.x - cell[0]).abs() - h).max(0.0);
-            let dy = ((c.y - cell[1]).abs() - h).max(0.0);
+            let dx = larger((c.x - cell[0]).abs() - h, 0.0);
+            let dy = larger((c.y - cell[1]).abs() - h, 0.0);
             dx * dx + dy * dy > r * r
         })
     }
@@ -575,8 +575,21 @@ fn rect_square_inflation_gap(c: Point2<f64>, u: Vector2<f64>, hl: f64, hw: f64, 
     let (ex, ey) = rect_extents(u, hl, hw);
     let rate = u.x.abs() + u.y.abs();
     let su = h * rate;
-    let square_axes = (d.x.abs() - ex - h).max(d.y.abs() - ey - h) / rate;
-    square_axes.max(d.dot(&u).abs() - hl - su).max(d.dot(&v).abs() - hw - su)
+    let square_axes = larger(d.x.abs() - ex - h, d.y.abs() - ey - h) / rate;
+    larger(larger(square_axes, d.dot(&u).abs() - hl - su), d.dot(&v).abs() - hw - su)
+}
+
+/// The larger of two numbers in one instruction, where `f64::max` takes several on the
+/// default x86-64 target to prefer a number over a NaN (in the exact phase's per-cell gaps:
+/// 3.4 % of the sweep's instructions on the bench's 200, callgrind). With a NaN it gives
+/// `b`; a NaN gap fails every `>` test, so no cell passes on one.
+fn larger(a: f64, b: f64) -> f64 {
+    if a > b { a } else { b }
+}
+
+/// The smaller of two numbers, one instruction (as [`larger`]).
+fn smaller(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
 }
 
 /// Half extents in x and y of the rectangle with heading `u` and half sides `hl` (along u)
