@@ -82,10 +82,10 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM, whose speed moves by
-//! a third between runs): about half are certified by the masks (~29 µs, ~174 000
+//! a third between runs): about half are certified by the masks (~30 µs, ~171 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
 //! (~165 000), a quarter certified at query time (0.14–0.15 ms), a sixth left to the band
-//! (0.74–0.75 ms), and one undecided (the whole band budget, ~13 ms).
+//! (0.57–0.59 ms), and one undecided (the whole band budget, ~7 ms).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
