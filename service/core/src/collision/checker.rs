@@ -342,9 +342,9 @@ impl CollisionChecker {
         let fx = (p.x - self.origin.x) / self.res;
         let fy = (p.y - self.origin.y) / self.res;
         // NaN fails both comparisons, so it never indexes. In range, truncation is the floor
-        // (`f64::floor` is a libm call on the default target: 7 % of an RRT solve), and a
-        // signed one the same: a cast to `usize` also handles values past 2⁶³, ~10
-        // instructions more a point (2.3 % of the sweep's on the bench's 200, callgrind).
+        // (`f64::floor` is a libm call on the default target: 7 % of an RRT solve), through
+        // `i64` because a cast to `usize` must also handle values past 2⁶³ (2.3 % of the
+        // sweep's instructions on the bench's 200, callgrind).
         if fx >= 0.0 && fy >= 0.0 && fx < self.width as f64 && fy < self.height as f64 {
             Some(fy as i64 as usize * self.width + fx as i64 as usize)
         } else {

@@ -274,9 +274,9 @@ impl Prover<'_> {
     }
 }
 
-/// ⌈x⌉ for a slack in levels x > 0, at most 10⁹: `f64::ceil` is a library call on the
-/// default x86-64 target (no SSE4.1): 3.2 % of a band solve's instructions (callgrind);
-/// a truncation is one instruction.
+/// ⌈x⌉ for a slack in levels x > 0, at most 10⁹, by a truncation: `f64::ceil` is a
+/// library call on the default x86-64 target (no SSE4.1), 3.2 % of a band solve's
+/// instructions (callgrind).
 fn ceil_levels(x: f64) -> usize {
     let x = x.min(1e9);
     let t = x as u32;
