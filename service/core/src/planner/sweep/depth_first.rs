@@ -320,7 +320,8 @@ impl Sweep<'_> {
         tau: f64,
     ) -> bool {
         let from = if i == 0 { lv.b0 } else { grid.bin(a) };
-        let whole = |sweep: &mut Self, bin: usize| has(sweep.seg[i][plane], bin) || sweep.bound(i, bin, true) > tau;
+        let whole =
+            |sweep: &mut Self, bin: usize| has(sweep.seg[i][plane], bin) || sweep.bound_certifies(i, bin, true, tau);
         let mut all = true;
         for bin in super::bins::bits(sweep_range(from, grid.bin(b))) {
             if !whole(self, bin) {
@@ -328,11 +329,18 @@ impl Sweep<'_> {
                 break;
             }
         }
-        all || (grid.r == 1 && i > 0 && a == b && self.bound(i, a, false) > tau)
+        all || (grid.r == 1 && i > 0 && a == b && self.bound_certifies(i, a, false, tau))
+    }
+
+    /// Whether segment i's query-time bound for bin b (over its whole width, or at its centre
+    /// only) certifies a clearance above `tau`: the rule of the search's steps and of the
+    /// forward sets' (`refined_sets`).
+    pub(super) fn bound_certifies(&mut self, i: usize, b: usize, whole_bin: bool, tau: f64) -> bool {
+        self.bound(i, b, whole_bin) > tau
     }
 
     /// The query-time clearance bound of segment i and bin b (cached per solve).
-    pub(super) fn bound(&mut self, i: usize, b: usize, whole_bin: bool) -> f64 {
+    fn bound(&mut self, i: usize, b: usize, whole_bin: bool) -> f64 {
         let cache = if whole_bin { &mut self.clb } else { &mut self.clb_stay };
         if let Some(known) = cache.get(i, b) {
             return known;

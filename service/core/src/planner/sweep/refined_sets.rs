@@ -10,9 +10,9 @@
 //! sets alone took 0.27–0.58 ms each; the search alone took 0.05–0.24 ms on most, but
 //! 0.6–1.3 ms on the 12 whose dead ends ran to 4 600–29 500 iterations.
 //!
-//! Both certify a step by the same rule (`step_certified`) and prune by the same goal-side
-//! sets, so they find a plan on exactly the same deviations, and where none exists reach the
-//! same deepest level; and the walk through the sets takes the search's steps in the
+//! Both certify a step by the same rule (the masks, else `bound_certifies`) and prune by the
+//! same goal-side sets, so they find a plan on exactly the same deviations, and where none
+//! exists reach the same deepest level; and the walk through the sets takes the search's steps in the
 //! search's order, so the plan is the same too (a unit test compares them). A budget on the
 //! bounds bounds the sets' cost where many states stay reachable without the masks; past
 //! it, the search goes on.
@@ -70,7 +70,7 @@ impl Sweep<'_> {
             let mut certify = |sweep: &mut Self, bins: BinMask, whole: &mut BinMask| {
                 for b in bits(and_not(bins, masks)) {
                     bounds += 1;
-                    if sweep.bound(i, b, true) > tau {
+                    if sweep.bound_certifies(i, b, true, tau) {
                         *whole = set(*whole, b);
                     }
                 }
@@ -98,7 +98,7 @@ impl Sweep<'_> {
                 let mut stay = [0; 4];
                 for a in bits(and_not(here, whole)) {
                     bounds += 1;
-                    if self.bound(i, a, false) > tau {
+                    if self.bound_certifies(i, a, false, tau) {
                         stay = set(stay, a);
                     }
                 }
