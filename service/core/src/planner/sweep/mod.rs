@@ -1064,6 +1064,9 @@ impl<'a> Sweep<'a> {
                 refined()
             };
             c = c.min(here.max(found));
+            if c <= found {
+                break; // (no segment counts less than `found`)
+            }
         }
         c
     }
@@ -1072,7 +1075,11 @@ impl<'a> Sweep<'a> {
     fn plan(&self, deviation: &Deviation, lv: &Levels) -> Plan {
         let theta0 = deviation.theta0();
         let grid = self.grid;
-        let mut waypoints = vec![State::new(0.0, theta0)];
+        let step = |i: usize| grid.signed(self.bins[i + 1], self.bins[i]);
+        let corner = |i: usize| i + 1 == lv.n || step(i) != step(i + 1);
+        // (Sized once: grown push by push, a plan of ~60 corners reallocated five times.)
+        let mut waypoints = Vec::with_capacity(2 + (1..lv.n).filter(|&i| corner(i)).count());
+        waypoints.push(State::new(0.0, theta0));
         if lv.n == 0 {
             waypoints.push(State::new(lv.length, theta0));
             return Plan { waypoints };
@@ -1083,15 +1090,13 @@ impl<'a> Sweep<'a> {
             return Plan { waypoints };
         }
         // Level 1 is a corner unless the first step (from θ0) equals the next one.
-        let step = |i: usize| grid.signed(self.bins[i + 1], self.bins[i]);
         let first_equal = grid.offset == 0.0 && grid.signed(self.bins[1], grid.f0) == step(1);
         if !first_equal {
             waypoints.push(State::new(lv.s(1), theta));
         }
         for i in 1..lv.n {
             theta += step(i) as f64 * grid.step();
-            let corner = i + 1 == lv.n || step(i) != step(i + 1);
-            if corner {
+            if corner(i) {
                 waypoints.push(State::new(lv.s(i + 1), theta));
             }
         }
