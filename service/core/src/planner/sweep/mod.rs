@@ -82,10 +82,10 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM, whose speed moves by
-//! a third between runs): about half are certified by the masks (~30 µs, ~171 000
+//! a third between sessions): about half are certified by the masks (25–26 µs, ~163 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~165 000), a quarter certified at query time (0.14–0.15 ms), a sixth left to the band
-//! (0.57–0.59 ms), and one undecided (the whole band budget, ~7 ms).
+//! (~161 000), a quarter certified at query time (0.12–0.13 ms), a sixth left to the band
+//! (0.51–0.54 ms), and one undecided (the whole band budget, ~6.7 ms).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
@@ -152,7 +152,7 @@ pub enum Objective {
     Clearance,
     /// The least total rotation, keeping the margin where a plan that does exists (the
     /// margin plane, then 0; the wide plane is not preferred): exact on the inner lattice,
-    /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.17 M).
+    /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.16 M).
     Rotation,
     /// On the safest plan's plane, as far in angle from the orientations it does not
     /// certify as the turn bound allows, up to 11.25° (paths up to ~110 m; beyond, the least
