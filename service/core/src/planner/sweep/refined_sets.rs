@@ -12,10 +12,10 @@
 //!
 //! Both certify a step by the same rule (the masks, else `bound_certifies`) and prune by the
 //! same goal-side sets, so they find a plan on exactly the same deviations, and where none
-//! exists reach the same deepest level; and the walk through the sets takes the search's steps in the
-//! search's order, so the plan is the same too (a unit test compares them). A budget on the
-//! bounds bounds the sets' cost where many states stay reachable without the masks; past
-//! it, the search goes on.
+//! exists reach the same deepest level; and the walk through the sets takes the search's
+//! steps in the search's order, so the plan is the same too (a unit test compares them). A
+//! budget on the bounds bounds the sets' cost where many states stay reachable without the
+//! masks; past it, the search goes on.
 
 use super::bins::{and, and_not, bits, dilate_within, grow1, is_empty, or, set, signed, single};
 use super::depth_first::Grid;
