@@ -71,6 +71,12 @@ impl<'a> ReferenceChecker<'a> {
         !self.blocking_cells_near(mid.0, mid.1, reach).any(|sq| rect_meets_square(&rect, &sq))
     }
 
+    /// Whether the human's own disc, centred at (x, y), is free (the robot and table ignored).
+    pub fn is_human_free(&self, x: f64, y: f64) -> bool {
+        let r = self.system.human_radius;
+        x.is_finite() && y.is_finite() && !self.blocking_cells_near(x, y, r).any(|sq| disc_meets_square(x, y, r, &sq))
+    }
+
     /// Every blocking square whose cell lies in the box of half-side `r` (+1 cell) around (x, y).
     fn blocking_cells_near(&self, x: f64, y: f64, r: f64) -> impl Iterator<Item = Square> + '_ {
         let res = self.map.resolution();

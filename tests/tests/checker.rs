@@ -147,16 +147,36 @@ fn certified_clearance_is_a_lower_bound_on_the_true_one() {
     }
 }
 
+/// What the checks of the sweep's outer tests share: the default footprint's preparation of
+/// a map, the reference checker, and the free cells near which they draw the human.
+struct OuterTests<'m> {
+    map: &'m Map,
+    prepared: tandem_core::prepared::PreparedMap,
+    reference: ReferenceChecker<'m>,
+    free: Vec<(i64, i64)>,
+}
+
+impl<'m> OuterTests<'m> {
+    fn new(map: &'m Map) -> Self {
+        let system = SystemParams::default();
+        let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
+        let prepared = tandem_core::prepared::PreparedMap::new(&fast, Default::default());
+        Self { map, prepared, reference: ReferenceChecker::new(map, system), free: tandem_core::cases::free_cells(map) }
+    }
+
+    /// The human's position within four cells of free cell `i` (offsets in [−1, 1]).
+    fn near(&self, i: usize, dx: f64, dy: f64) -> nalgebra::Point2<f64> {
+        let (c, res) = (self.map.cell_center(self.free[i].0, self.free[i].1), self.map.resolution());
+        nalgebra::Point2::new(c.x + dx * 4.0 * res, c.y + dy * 4.0 * res)
+    }
+}
+
 /// The sweep's sharpest proof test never calls a configuration blocked that the reference
 /// calls free: where `orientation_slack` is negative for θ ± δ, every θ' in that range is
 /// blocked under the reference.
 fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
-    let system = SystemParams::default();
-    let fast = CollisionChecker::new(map, &system, &CheckerOptions::default()).unwrap();
-    let prepared = tandem_core::prepared::PreparedMap::new(&fast, Default::default());
-    let reference = ReferenceChecker::new(map, system);
-    let free = tandem_core::cases::free_cells(map);
-    let res = map.resolution();
+    let tests = OuterTests::new(map);
+    let OuterTests { prepared, reference, free, .. } = &tests;
     let delta = 0.5 * tandem_core::prepared::BIN_WIDTH / 4.0;
     let mut runner = runner(cases);
     let strategy =
@@ -164,9 +184,9 @@ fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
     let blocked = std::cell::Cell::new(0u32);
     runner
         .run(&strategy, |(i, dx, dy, theta, t)| {
-            let c = map.cell_center(free[i].0, free[i].1);
-            let (x, y) = (c.x + dx * 4.0 * res, c.y + dy * 4.0 * res);
-            if prepared.orientation_slack(nalgebra::Point2::new(x, y), theta, delta) < 0.0 {
+            let p = tests.near(i, dx, dy);
+            let (x, y) = (p.x, p.y);
+            if prepared.orientation_slack(p, theta, delta) < 0.0 {
                 blocked.set(blocked.get() + 1);
                 for theta2 in [theta - delta, theta + t * delta, theta + delta] {
                     prop_assert!(
@@ -181,17 +201,62 @@ fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
     assert!(blocked.get() > 0, "{name}: the test never blocked anything (nothing tested)");
 }
 
-#[test]
-fn the_sweeps_sharp_proof_test_is_sound() {
+/// Runs `test(map, cases, name)` on two generated maps (4000 cases each) and on every shared
+/// map (2000 each).
+fn on_generated_and_shared_maps(test: fn(&Map, u32, &str)) {
     for seed in 0..2 {
         let map = tandem_core::map::generate::generate(seed, &Default::default()).unwrap();
-        sharp_proof_test_is_sound(&map, 4000, &format!("generated seed {seed}"));
+        test(&map, 4000, &format!("generated seed {seed}"));
     }
     let Some(maps) = tandem_tests::shared_maps() else { return };
     for path in maps {
         let map = tandem_core::map::ros::load(&path).unwrap();
-        sharp_proof_test_is_sound(&map, 2000, &path.display().to_string());
+        test(&map, 2000, &path.display().to_string());
     }
+}
+
+#[test]
+fn the_sweeps_sharp_proof_test_is_sound() {
+    on_generated_and_shared_maps(sharp_proof_test_is_sound);
+}
+
+/// The query-time proofs skip every bin that its cell's inner mask certifies free, on the
+/// grounds that no sound outer test can block it. Checked here directly: where the `free`
+/// bit of the human's cell is set for a bin, neither the lattice test nor the sharp one
+/// blocks that bin, and the bin's centre is free under the reference wherever the human's
+/// own disc is.
+fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: &str) {
+    let tests = OuterTests::new(map);
+    let OuterTests { prepared, reference, free, .. } = &tests;
+    let mut runner = runner(cases);
+    let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, 0..tandem_core::prepared::BINS);
+    let (inner, near) = (std::cell::Cell::new(0u32), std::cell::Cell::new(0u32));
+    runner
+        .run(&strategy, |(i, dx, dy, b)| {
+            let p = tests.near(i, dx, dy);
+            let (cx, cy) = prepared.cell_of(p);
+            let (masks, _) = prepared.masks(cx, cy);
+            if masks.free[b / 64] >> (b % 64) & 1 == 0 {
+                return Ok(());
+            }
+            inner.set(inner.get() + 1);
+            let slack =
+                (0..prepared.outer_discs()).map(|d| prepared.outer_disc_slack(p, b, d)).fold(f64::MAX, f64::min);
+            near.set(near.get() + u32::from(slack < prepared.sharp_near()));
+            prop_assert!(!prepared.certainly_blocked_at(p, b), "{name}: the lattice test blocks inner bin {b} at {p}");
+            prop_assert!(prepared.sharp_outer_slack(p, b) >= 0.0, "{name}: the sharp test blocks inner bin {b} at {p}");
+            let centre = -std::f64::consts::PI + (b as f64 + 0.5) * tandem_core::prepared::BIN_WIDTH;
+            let human_free = reference.is_human_free(p.x, p.y);
+            prop_assert!(!human_free || reference.is_free(p.x, p.y, centre), "{name}: inner bin {b} blocked at {p}");
+            Ok(())
+        })
+        .unwrap();
+    assert!(near.get() > 0, "{name}: no inner bin near an obstacle among {} (nothing tested)", inner.get());
+}
+
+#[test]
+fn inner_bins_are_never_blocked_by_the_sweeps_outer_tests() {
+    on_generated_and_shared_maps(inner_bins_are_never_blocked_by_the_outer_tests);
 }
 
 /// The two-ended motion check (what the band and the lattice use once they have checked the

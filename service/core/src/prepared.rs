@@ -79,8 +79,9 @@ const TABLE_COVER: usize = 8;
 const TABLE_INSCRIBED: usize = 5;
 /// Radius of the discs inscribed in the table's corners, relative to the inscribed discs'.
 const CORNER_RADIUS_FRACTION: f64 = 0.3;
-/// Sub-bins of the sharp query-time outer test.
-const SHARP_SPLIT: usize = 4;
+/// Sub-bins of the sharp query-time outer test (and elements of the fine proof's lattice per
+/// bin: [`PreparedMap::sub_bin_slack`]).
+pub const SHARP_SPLIT: usize = 4;
 
 /// How far (m) the sharp test looks for the table's clearance: the slack it can report, so
 /// that a bin near an obstacle is tested again after the human has moved that far rather
@@ -734,6 +735,14 @@ impl PreparedMap {
     pub fn orientation_slack(&self, p: Point2<f64>, theta: f64, delta: f64) -> f64 {
         let (sin, cos) = theta.sin_cos();
         self.heading_slack(p, Vector2::new(cos, sin), delta)
+    }
+
+    /// [`Self::orientation_slack`] at the centre of sub-bin `f` (b·[`SHARP_SPLIT`] + q: the
+    /// fine proof's lattice element, the same angle up to a rounding that δ's 10⁻¹² padding
+    /// covers), from a unit vector computed at preparation: a `sin_cos` per test was 2 % of
+    /// the fine proof's instructions on the bench's slowest deviation (callgrind).
+    pub fn sub_bin_slack(&self, p: Point2<f64>, f: usize, delta: f64) -> f64 {
+        self.heading_slack(p, self.sub_units[f % (BINS * SHARP_SPLIT)], delta)
     }
 
     /// [`Self::orientation_slack`] for the orientation of unit vector `u`.

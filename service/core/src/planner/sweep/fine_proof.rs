@@ -11,11 +11,15 @@
 //! that neither the coarse proofs nor a long RRT or a fine lattice decide.
 
 use super::MAX_LEVELS;
+use super::bins::has;
 use super::depth_first::FINE_RESOLUTION;
 use super::proofs::{ProofRun, Prover};
-use crate::prepared::{BIN_WIDTH, BINS, BinMask};
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, SHARP_SPLIT};
 use nalgebra::Point2;
 use std::f64::consts::PI;
+
+// The fine lattice's elements are the sharp test's sub-bins (whose unit vectors it reads).
+const _: () = assert!(FINE_RESOLUTION == SHARP_SPLIT);
 
 /// Words of a fine orientation set.
 const WORDS: usize = BINS * FINE_RESOLUTION / 64;
@@ -36,13 +40,15 @@ impl Prover<'_> {
         }
         let n = (x.ceil() as usize).max(1);
         let ds = length / n as f64;
-        // Per level: the human's position, and the bins from which the end may still be
-        // reached by the masks (backward, as in the coarse proof).
-        let mut levels: Vec<(Point2<f64>, FineMask)> = (0..=n)
+        // Per level: the human's position, the bins from which the end may still be reached
+        // by the masks (backward, as in the coarse proof), and the bins its cell's inner mask
+        // certifies free (they cannot be blocked: never tested).
+        let mut levels: Vec<(Point2<f64>, FineMask, BinMask)> = (0..=n)
             .map(|i| {
                 let p = path.point_at(if i == n { length } else { i as f64 * ds });
                 let (cx, cy) = prepared.cell_of(p);
-                (p, expand(&prepared.masks(cx, cy).0.maybe_free))
+                let masks = prepared.masks(cx, cy).0;
+                (p, expand(&masks.maybe_free), masks.free)
             })
             .collect();
         for i in (0..n).rev() {
@@ -61,7 +67,7 @@ impl Prover<'_> {
         // less than L since.
         let mut slack = vec![f64::NEG_INFINITY; states];
         let mut tested = vec![0usize; states];
-        for (i, &(p, allowed)) in levels.iter().enumerate().skip(1) {
+        for (i, &(p, allowed, free)) in levels.iter().enumerate().skip(1) {
             if i % 32 == 0 && self.halted() {
                 return ProofRun::new(i, false, usize::MAX);
             }
@@ -74,7 +80,11 @@ impl Prover<'_> {
                     if slack[f] - (i - tested[f]) as f64 * ds > 0.0 {
                         continue;
                     }
-                    let l = prepared.orientation_slack(p, -PI + (f as f64 + 0.5) * step, delta);
+                    // (Its bin certified free by the cell's inner mask: it cannot be blocked.)
+                    if has(free, f / FINE_RESOLUTION) {
+                        continue;
+                    }
+                    let l = prepared.sub_bin_slack(p, f, delta);
                     (slack[f], tested[f]) = (l, i);
                     if l < 0.0 {
                         *bits &= !(1 << (f % 64));

@@ -48,8 +48,9 @@
 //! (the search's dead ends made 12 of the bench's 48 such solves take 0.6–1.3 ms). The
 //! outer propagation runs again with the human at the exact position of each level, testing
 //! discs inscribed in the table's corners too ([`PreparedMap::outer_disc_slack`]), on the
-//! bins from which the end is still reachable by the masks, and a disc only where the human
-//! has moved farther than its last test's slack.
+//! bins from which the end is still reachable by the masks, never on a bin its cell's inner
+//! mask certifies free (no sound test can block it), and a disc only where the human has
+//! moved farther than its last test's slack.
 //!
 //! **Band.** Where that fails too, the configurations that decide are neither certainly
 //! free nor certainly blocked. The inner lattice is searched depth first again with a 1 mm
@@ -82,10 +83,10 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM, whose speed moves by
-//! a third between sessions): about half are certified by the masks (25–26 µs, ~163 000
+//! a third between sessions): about half are certified by the masks (21–25 µs, ~163 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~161 000), a quarter certified at query time (0.12–0.13 ms), a sixth left to the band
-//! (0.51–0.54 ms), and one undecided (the whole band budget, ~6.7 ms).
+//! (~161 000), a quarter certified at query time (0.11–0.12 ms), a sixth left to the band
+//! (0.40–0.42 ms), and one undecided (the whole band budget, ~6.2 ms).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;

@@ -129,12 +129,15 @@ impl Prover<'_> {
 
     /// The outer propagation, and what it found. A query-time one gives up, proving nothing,
     /// when the prover is halted. With `refined`, bins are also removed where the query-time
-    /// test at the exact human position proves them blocked. That test costs six distance lookups a bin, so (unless
-    /// a trace is drawn) it runs only on bins from which the end is still reachable by the
-    /// cell masks (backward: G_n = maybe(p_n), G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin
-    /// of a valid plan at s_i lies in both sets, so the proof stays sound. With `sets` =
-    /// (within, out), each level's set is also restricted to `within`'s (where it has one
-    /// per level: they hold every valid plan's bins) and pushed to `out`.
+    /// test at the exact human position proves them blocked. That test costs up to ten
+    /// distance lookups a bin, so (unless a trace is drawn) it runs only on bins from which
+    /// the end is still reachable by the cell masks (backward: G_n = maybe(p_n),
+    /// G_i = maybe(p_i) ∩ grow₁(G_{i+1})): the bin of a valid plan at s_i lies in both sets,
+    /// so the proof stays sound. Nor on a bin the cell's inner mask certifies free: a free
+    /// configuration at its centre keeps every sound test from blocking it (−16 % of a band
+    /// solve's instructions, the same sets: `tests/tests/checker.rs` checks the premise).
+    /// With `sets` = (within, out), each level's set is also restricted to `within`'s
+    /// (where it has one per level: they hold every valid plan's bins) and pushed to `out`.
     pub(super) fn outer(
         &self,
         proof: Proof,
@@ -220,7 +223,8 @@ impl Prover<'_> {
             if refined {
                 // A disc tested at level j with slack L cannot block while the human has
                 // moved less than L since (at most ds a level): no need to test it again.
-                for b in bits(r) {
+                // (A bin the cell's inner mask certifies free cannot be blocked: not tested.)
+                for b in bits(and_not(r, masks.free)) {
                     if i >= due[b] {
                         let mut next_due = usize::MAX;
                         let (bin_slack, bin_tested) = (&mut slack[b * discs..], &mut tested[b * discs..]);
