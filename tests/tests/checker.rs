@@ -8,6 +8,7 @@ use proptest::test_runner::{Config, RngSeed, TestRunner};
 use tandem_core::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
 use tandem_core::deviation::HumanPath;
 use tandem_core::map::Map;
+use tandem_core::prepared::{BIN_WIDTH, SHARP_SPLIT};
 use tandem_core::system::{Configuration, SystemParams};
 use tandem_tests::reference::ReferenceChecker;
 
@@ -177,7 +178,7 @@ impl<'m> OuterTests<'m> {
 fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
     let tests = OuterTests::new(map);
     let OuterTests { prepared, reference, free, .. } = &tests;
-    let delta = 0.5 * tandem_core::prepared::BIN_WIDTH / 4.0;
+    let delta = 0.5 * BIN_WIDTH / 4.0;
     let mut runner = runner(cases);
     let strategy =
         (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, -1.0..1.0f64);
@@ -222,12 +223,14 @@ fn the_sweeps_sharp_proof_test_is_sound() {
 
 /// The query-time proofs skip every bin that its cell's inner mask certifies free, on the
 /// grounds that no sound outer test can block it. Checked here directly: where the `free`
-/// bit of the human's cell is set for a bin, neither the lattice test nor the sharp one
-/// blocks that bin, and the bin's centre is free under the reference wherever the human's
-/// own disc is.
+/// bit of the human's cell is set for a bin, neither the lattice test, nor the sharp one, nor
+/// the fine proof's test of any of its sub-bins blocks it, and the bin's centre is free
+/// under the reference wherever the human's own disc is.
 fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: &str) {
     let tests = OuterTests::new(map);
     let OuterTests { prepared, reference, free, .. } = &tests;
+    // The fine proof's half width of a sub-bin, as it tests them.
+    let fine_delta = 0.5 * BIN_WIDTH / SHARP_SPLIT as f64 * (1.0 + 1e-6) + 1e-12;
     let mut runner = runner(cases);
     let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, 0..tandem_core::prepared::BINS);
     let (inner, near) = (std::cell::Cell::new(0u32), std::cell::Cell::new(0u32));
@@ -245,7 +248,11 @@ fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: 
             near.set(near.get() + u32::from(slack < prepared.sharp_near()));
             prop_assert!(!prepared.certainly_blocked_at(p, b), "{name}: the lattice test blocks inner bin {b} at {p}");
             prop_assert!(prepared.sharp_outer_slack(p, b) >= 0.0, "{name}: the sharp test blocks inner bin {b} at {p}");
-            let centre = -std::f64::consts::PI + (b as f64 + 0.5) * tandem_core::prepared::BIN_WIDTH;
+            for f in b * SHARP_SPLIT..(b + 1) * SHARP_SPLIT {
+                let l = prepared.sub_bin_slack(p, f, fine_delta);
+                prop_assert!(l >= 0.0, "{name}: the fine proof's test blocks sub-bin {f} of inner bin {b} at {p}");
+            }
+            let centre = -std::f64::consts::PI + (b as f64 + 0.5) * BIN_WIDTH;
             let human_free = reference.is_human_free(p.x, p.y);
             prop_assert!(!human_free || reference.is_free(p.x, p.y, centre), "{name}: inner bin {b} blocked at {p}");
             Ok(())
