@@ -62,7 +62,7 @@ impl<'a> ReferenceChecker<'a> {
         let mid = (x + 0.5 * s.pivot_distance * c, y + 0.5 * s.pivot_distance * sn);
         let disc_hits =
             |cx: f64, cy: f64, r: f64| self.blocking_cells_near(cx, cy, r).any(|sq| disc_meets_square(cx, cy, r, &sq));
-        if disc_hits(x, y, s.human_radius) || disc_hits(robot.0, robot.1, s.robot_radius) {
+        if !self.is_human_free(x, y) || disc_hits(robot.0, robot.1, s.robot_radius) {
             return false;
         }
         let (hl, hw) = (0.5 * s.table_length, 0.5 * s.table_width);

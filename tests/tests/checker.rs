@@ -229,8 +229,6 @@ fn the_sweeps_sharp_proof_test_is_sound() {
 fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: &str) {
     let tests = OuterTests::new(map);
     let OuterTests { prepared, reference, free, .. } = &tests;
-    // The fine proof's half width of a sub-bin, as it tests them.
-    let fine_delta = 0.5 * BIN_WIDTH / SHARP_SPLIT as f64 * (1.0 + 1e-6) + 1e-12;
     let mut runner = runner(cases);
     let strategy = (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, 0..tandem_core::prepared::BINS);
     let (inner, near) = (std::cell::Cell::new(0u32), std::cell::Cell::new(0u32));
@@ -249,7 +247,7 @@ fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: 
             prop_assert!(!prepared.certainly_blocked_at(p, b), "{name}: the lattice test blocks inner bin {b} at {p}");
             prop_assert!(prepared.sharp_outer_slack(p, b) >= 0.0, "{name}: the sharp test blocks inner bin {b} at {p}");
             for f in b * SHARP_SPLIT..(b + 1) * SHARP_SPLIT {
-                let l = prepared.sub_bin_slack(p, f, fine_delta);
+                let l = prepared.sub_bin_slack(p, f);
                 prop_assert!(l >= 0.0, "{name}: the fine proof's test blocks sub-bin {f} of inner bin {b} at {p}");
             }
             let centre = -std::f64::consts::PI + (b as f64 + 0.5) * BIN_WIDTH;

@@ -716,10 +716,8 @@ impl PreparedMap {
     /// anywhere within L of `p` (the exact distances of a sub-bin that is not blocked, each
     /// 1-Lipschitz).
     pub fn sharp_outer_slack(&self, p: Point2<f64>, b: usize) -> f64 {
-        let sub = BIN_WIDTH / SHARP_SPLIT as f64;
-        let delta = 0.5 * sub * (1.0 + 1e-6) + 1e-12;
         for q in 0..SHARP_SPLIT {
-            let slack = self.heading_slack(p, self.sub_units[(b % BINS) * SHARP_SPLIT + q], delta);
+            let slack = self.sub_bin_slack(p, (b % BINS) * SHARP_SPLIT + q);
             if slack >= 0.0 {
                 return slack;
             }
@@ -737,11 +735,13 @@ impl PreparedMap {
         self.heading_slack(p, Vector2::new(cos, sin), delta)
     }
 
-    /// [`Self::orientation_slack`] at the centre of sub-bin `f` (b·[`SHARP_SPLIT`] + q: the
-    /// fine proof's lattice element, the same angle up to a rounding that δ's 10⁻¹² padding
-    /// covers), from a unit vector computed at preparation: a `sin_cos` per test was 2 % of
-    /// the fine proof's instructions on the bench's slowest deviation (callgrind).
-    pub fn sub_bin_slack(&self, p: Point2<f64>, f: usize, delta: f64) -> f64 {
+    /// [`Self::orientation_slack`] over sub-bin `f` (b·[`SHARP_SPLIT`] + q: also the fine
+    /// proof's lattice element, the same angle up to a rounding that δ's 10⁻¹² padding
+    /// covers): its centre ± half its width, widened for floating point. The centre's unit
+    /// vector is computed at preparation: a `sin_cos` per test was 2 % of the fine proof's
+    /// instructions on the bench's slowest deviation (callgrind).
+    pub fn sub_bin_slack(&self, p: Point2<f64>, f: usize) -> f64 {
+        let delta = 0.5 * (BIN_WIDTH / SHARP_SPLIT as f64) * (1.0 + 1e-6) + 1e-12;
         self.heading_slack(p, self.sub_units[f % (BINS * SHARP_SPLIT)], delta)
     }
 

@@ -54,9 +54,7 @@ impl Prover<'_> {
         for i in (0..n).rev() {
             levels[i].1 = and(&levels[i].1, &grow1(&levels[i + 1].1));
         }
-        let step = width;
-        let delta = 0.5 * width * (1.0 + 1e-6) + 1e-12;
-        let f0 = (((deviation.theta0() + PI).rem_euclid(2.0 * PI) / step).floor().max(0.0) as usize).min(states - 1);
+        let f0 = (((deviation.theta0() + PI).rem_euclid(2.0 * PI) / width).floor().max(0.0) as usize).min(states - 1);
         let mut r = [0u64; WORDS];
         r[f0 / 64] |= 1 << (f0 % 64);
         r = and(&r, &levels[0].1);
@@ -84,7 +82,7 @@ impl Prover<'_> {
                     if has(free, f / FINE_RESOLUTION) {
                         continue;
                     }
-                    let l = prepared.sub_bin_slack(p, f, delta);
+                    let l = prepared.sub_bin_slack(p, f);
                     (slack[f], tested[f]) = (l, i);
                     if l < 0.0 {
                         *bits &= !(1 << (f % 64));
