@@ -7,9 +7,15 @@
 //! ```sh
 //! cargo build --release -p tandem-benches --no-default-features --example sweep_classes
 //! CLASS=certified ITERS=0 target/release/examples/sweep_classes   # prints INDICES=...
-//! INDICES=... ITERS=3 valgrind --tool=callgrind --toggle-collect='*Sweep*solve*' \
+//! INDICES=... ITERS=3 valgrind --tool=callgrind \
+//!     --toggle-collect='tandem_core::planner::sweep::Sweep::solve' \
 //!     target/release/examples/sweep_classes                       # Ir / (queries × 3)
 //! ```
+//!
+//! (The full name: a pattern such as `*Sweep*solve*` also matches `Sweep::resolve`, and in a
+//! build where that is not inlined, collection toggles off inside it.) Add
+//! `--dump-after='tandem_core::planner::sweep::Sweep::solve'` for one profile per solve,
+//! whose `totals:` line is that solve's count.
 //!
 //! `CLASS`: certified | refined | proof | band | other (empty: all); `INDICES`: solve these
 //! deviations instead of classing (nothing outside the loop is solved then, unless

@@ -146,30 +146,37 @@ impl HumanPath {
     /// p_h(s) on the piece ending at vertex i (s clamped to [0, S] already).
     #[inline]
     fn on_piece(&self, i: usize, s: f64) -> Point2<f64> {
-        let (s0, s1) = (self.cumulative[i - 1], self.cumulative[i]);
-        let t = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
-        self.points[i - 1] + t * (self.points[i] - self.points[i - 1])
+        self.piece(i).at(s)
+    }
+
+    /// The piece ending at vertex i (1 ≤ i < the vertex count).
+    #[inline]
+    fn piece(&self, i: usize) -> Piece {
+        Piece { s0: self.cumulative[i - 1], s1: self.cumulative[i], p0: self.points[i - 1], p1: self.points[i] }
     }
 
     /// Appends p_h(s) for each of `arc_lengths` to `out`, in one pass over the vertices where
     /// they do not decrease (the sweep asks for ~200 levels a solve, and a binary search each
     /// was a twentieth of a certified solve, `perf`); the same values as [`Self::point_at`].
     /// A loop that pushes, not an iterator: collected, the iterator's step was an
-    /// out-of-line call per point (callgrind).
+    /// out-of-line call per point (callgrind). The current piece is held in locals rather
+    /// than read from the vertices per point (a quarter fewer instructions, callgrind).
     pub fn points_at_into(&self, arc_lengths: impl IntoIterator<Item = f64>, out: &mut Vec<Point2<f64>>) {
         let (last, length) = (self.points.len() - 1, self.length());
         let mut i = 1;
+        let mut piece = self.piece(i);
         for s in arc_lengths {
             let s = s.clamp(0.0, length);
-            if self.cumulative[i - 1] >= s && i > 1 {
+            if piece.s0 >= s && i > 1 {
                 out.push(self.point_at(s)); // a decrease: not the one-pass order
                 continue;
             }
             // Every vertex before i is below s, as point_at's partition point requires.
-            while i < last && self.cumulative[i] < s {
+            while i < last && piece.s1 < s {
                 i += 1;
+                piece = self.piece(i);
             }
-            out.push(self.on_piece(i, s));
+            out.push(piece.at(s));
         }
     }
 
@@ -283,6 +290,24 @@ impl Serialize for Deviation {
         s.serialize_field("theta0", &self.theta0)?;
         s.serialize_field("human_path", &self.path.to_pairs())?;
         s.end()
+    }
+}
+
+/// One piece of a path: its two vertices and their arc lengths.
+#[derive(Clone, Copy)]
+struct Piece {
+    s0: f64,
+    s1: f64,
+    p0: Point2<f64>,
+    p1: Point2<f64>,
+}
+
+impl Piece {
+    /// The point at arc length s (within the piece, or its start where it has no length).
+    #[inline]
+    fn at(&self, s: f64) -> Point2<f64> {
+        let t = if self.s1 > self.s0 { (s - self.s0) / (self.s1 - self.s0) } else { 0.0 };
+        self.p0 + t * (self.p1 - self.p0)
     }
 }
 

@@ -82,11 +82,11 @@
 //! proof, so the caller searches on when it finds none.
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
-//! --bench core -- sweep`, per-query p50 of two runs on the 2-core VM, whose speed moves by
-//! a third between sessions): about half are certified by the masks (21–25 µs, ~163 000
+//! --bench core -- sweep`, per-query p50 on the 2-core VM, whose speed moves by up to a half
+//! between sessions): about half are certified by the masks (21–38 µs, ~151 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~161 000), a quarter certified at query time (0.11–0.12 ms), a sixth left to the band
-//! (0.40–0.42 ms), and one undecided (the whole band budget, ~6.2 ms).
+//! (~153 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
+//! (0.40–0.69 ms), and one undecided (the whole band budget, 6–10 ms).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
@@ -153,7 +153,7 @@ pub enum Objective {
     Clearance,
     /// The least total rotation, keeping the margin where a plan that does exists (the
     /// margin plane, then 0; the wide plane is not preferred): exact on the inner lattice,
-    /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.16 M).
+    /// for about 0.3 M instructions more per plan (a masks-certified solve is ~0.15 M).
     Rotation,
     /// On the safest plan's plane, as far in angle from the orientations it does not
     /// certify as the turn bound allows, up to 11.25° (paths up to ~110 m; beyond, the least
@@ -1234,7 +1234,8 @@ fn max_cell(a: (i64, i64), b: (i64, i64)) -> (i64, i64) {
 /// field cannot clear it. One lookup at q with clearance c > wide clears the path for arc
 /// length c − wide on from q (distance is 1-Lipschitz and arc length bounds distance), and
 /// the plan's reported clearance never exceeds the wide clearance, so nothing is lost by not
-/// looking closer there. Err: the start of the level segment where the disc is blocked.
+/// looking closer there; the levels such a lookup clears are passed in one step.
+/// Err: the start of the level segment where the disc is blocked.
 fn human_along_path(
     prepared: &PreparedMap,
     path: &crate::deviation::HumanPath,
@@ -1250,8 +1251,19 @@ fn human_along_path(
     work.human_clearance = f64::INFINITY;
     let mut cleared_to = f64::NEG_INFINITY; // arc length up to which the human is ≥ wide clear
     let mut between = InnerVertices::new(path);
-    for i in 0..lv.n {
+    let mut i = 0;
+    while i < lv.n {
         let (s0, s1) = (lv.s(i), lv.s(i + 1));
+        if s1 <= cleared_to {
+            // Every piece up to the last level that the distance field has cleared holds the
+            // wide clearance: on to the first level it has not, past its vertices.
+            let next = ((cleared_to / lv.ds).floor() as usize).clamp(i + 1, lv.n);
+            let next = if lv.s(next) <= cleared_to { next } else { next - 1 }.max(i + 1);
+            between.pass(lv.s(next));
+            work.human_clearance = work.human_clearance.min(wide);
+            i = next;
+            continue;
+        }
         // The pieces of the path between the two levels: (start, its s), …, (end, s1).
         let mut from = (points[i], s0);
         let inner = between.of(lv, i);
@@ -1282,6 +1294,7 @@ fn human_along_path(
             }
             from = to;
         }
+        i += 1;
     }
     Ok(())
 }
@@ -1313,6 +1326,13 @@ impl<'p> InnerVertices<'p> {
             self.next += 1;
         }
         first..self.next
+    }
+
+    /// Passes every vertex before arc length `s` (the segments up to a level at `s` skipped).
+    fn pass(&mut self, s: f64) {
+        while self.next < self.vertex_s.len() && self.vertex_s[self.next] < s {
+            self.next += 1;
+        }
     }
 }
 
@@ -1440,6 +1460,30 @@ fn start_set(lv: &Levels, mask: BinMask) -> BinMask {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn passing_vertices_leaves_the_next_segments_inner_ones() {
+        // Vertices at s = 0, 0.5, 1.0, 1.02, 2.0 (the end); levels every 0.1 m.
+        let path = crate::deviation::HumanPath::new(
+            [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.0, 0.02], [1.98, 0.02]].map(|[x, y]| Point2::new(x, y)).to_vec(),
+        )
+        .unwrap();
+        let lv = Levels { n: 20, ds: 0.1, length: path.length(), m: 1, turn: 0.1, b0: 0, f: 0.0 };
+        let walked: Vec<_> = {
+            let mut between = InnerVertices::new(&path);
+            (0..lv.n).map(|i| between.of(&lv, i)).collect()
+        };
+        assert_eq!(walked[4], 1..1, "s = 0.5 is level 5: inside no segment");
+        assert_eq!(walked[10], 3..4, "s = 1.02 lies inside segment 10");
+        // Skipping to any level gives the same ranges from there as walking every segment.
+        for skip_to in 1..lv.n {
+            let mut between = InnerVertices::new(&path);
+            between.pass(lv.s(skip_to));
+            for (i, expected) in walked.iter().enumerate().skip(skip_to) {
+                assert_eq!(&between.of(&lv, i), expected, "skipped to {skip_to}, segment {i}");
+            }
+        }
+    }
 
     #[test]
     fn levels_turn_one_bin_within_the_bound() {
