@@ -1256,7 +1256,8 @@ fn human_along_path(
         let (s0, s1) = (lv.s(i), lv.s(i + 1));
         if s1 <= cleared_to {
             // Every piece up to the last level that the distance field has cleared holds the
-            // wide clearance: on to the first level it has not, past its vertices.
+            // wide clearance: on to the first level it has not, past its vertices. (Found
+            // by division: a loop over those levels cost 1 % more of a certified solve.)
             let next = ((cleared_to / lv.ds).floor() as usize).clamp(i + 1, lv.n);
             let next = if lv.s(next) <= cleared_to { next } else { next - 1 }.max(i + 1);
             between.pass(lv.s(next));
