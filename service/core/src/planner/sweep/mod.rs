@@ -64,7 +64,10 @@
 //! finer in θ and s (`fine_proof`). They take turns with the search: the refined proof
 //! first; the sharp one after `BAND_PROBE_CHECKS` steps, which most band plans need fewer
 //! than, or before the first step where the refined proof's reachable set narrowed to
-//! `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one last. With
+//! `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one last. Where
+//! the query-time search found no certified first step (a start nearer the walls than its
+//! bounds certify), the band's first `STEPS_FIRST_CHECKS` steps go before the refined proof,
+//! since exact checks plan many such starts in a few steps. With
 //! [`SweepOptions::parallel_proofs`] they run on a second thread instead and whichever side
 //! decides first stops the other. Both give the same answers.
 //!
@@ -346,6 +349,15 @@ const REFINED_SET_BOUNDS: u64 = 6000;
 
 /// Exact steps a band search checks before it pauses for the next proof.
 const BAND_PROBE_CHECKS: u64 = 1000;
+
+/// Exact steps the band takes before the refined proof where the query-time search found no
+/// certified first step (a start nearer the walls than its bounds can certify, which exact
+/// checks often plan in a few steps). Of the bench's 200 deviations, 13 band plans and 2
+/// refined proofs start so. Taking the refined proof first, 5 of those plans cost 0.8–1.7 M
+/// instructions; with 30 exact steps first they cost 0.3–0.6 M. Of the rest, one plan pays
+/// 13 % more and one proof 62 % more (0.59 → 0.95 M). With 100 steps that proof paid 2.6×
+/// and a sixth plan gained; with 300, 7.8× and nine gained (callgrind, `sweep_classes`).
+const STEPS_FIRST_CHECKS: u64 = 30;
 
 /// Most inner levels a deviation may have. Each level holds ~10 KB of buffers (query-time
 /// bounds, the band's state clearances on the finer lattice), and the buffers keep their
@@ -688,7 +700,10 @@ impl<'a> Sweep<'a> {
             Err(end) if end.reason == NoPlanReason::TimeBudget => {
                 return PlanOutcome::NoPlan { reason: end.reason };
             }
-            Err(end) => reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) }),
+            Err(end) => {
+                work.stuck_at_start = end.deepest == 0;
+                reach_s = f64::max(reach_s, if end.deepest == 0 { 0.0 } else { lv.s(end.deepest) });
+            }
         }
         self.resolve(deviation, &lv, search, reach_s, work)
     }
@@ -705,9 +720,11 @@ impl<'a> Sweep<'a> {
     /// otherwise they take turns (the refined proof, the bin centres up to
     /// `BAND_PROBE_CHECKS` steps, the sharp proof — first, where the refined proof's set
     /// narrowed to `SHARP_FIRST_BINS` — the rest of the bin centres, the finer lattice, the
-    /// fine proof). The answer is the same either way (a valid plan and a proof
-    /// cannot both exist, and the time budget aside each side's result is its own), and so
-    /// is a proof's `reach_s`: how far the masks and the query-time search got.
+    /// fine proof; where the search found no certified first step, the first
+    /// `STEPS_FIRST_CHECKS` steps before the refined proof). The answer is the same either
+    /// way (a valid plan and a proof cannot both exist, and the time budget aside each side's
+    /// result is its own), and so is a proof's `reach_s`: how far the masks and the
+    /// query-time search got.
     fn resolve(
         &mut self,
         deviation: &Deviation,
@@ -787,6 +804,10 @@ impl<'a> Sweep<'a> {
 
     /// The query-time proofs and the band's search taking turns on this thread.
     fn take_turns(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> BandEnd {
+        if work.stuck_at_start && work.early.is_none() && self.options.resolve_band {
+            work.band_used = true;
+            return self.band(deviation, lv, search, work, Turns::StepsFirst);
+        }
         let refined = match work.early {
             Some(early) => early.refined,
             None => self.proof_narrowing(deviation, lv, search, Proof::Refined, work),
@@ -815,27 +836,49 @@ impl<'a> Sweep<'a> {
         let take_turn = |sweep: &mut Self, proof: Proof, work: &mut Work| {
             sweep.proof_narrowing(deviation, lv, search, proof, work).proven
         };
-        if turns == Turns::SharpFirst && take_turn(self, Proof::Sharp, work) {
+        let mut sharp_taken = turns == Turns::SharpFirst;
+        if sharp_taken && take_turn(self, Proof::Sharp, work) {
             return BandEnd::Proven(Proof::Sharp);
         }
         let mut ended = NoPlanReason::Undecided;
-        for (resolution, probe, resume) in [(1, true, false), (1, false, true), (FINE_RESOLUTION, false, false)] {
+        for stretch in turns.stretches() {
             let left = self.options.max_band_checks.saturating_sub(work.band_edges);
-            let checks = if probe { left.min(BAND_PROBE_CHECKS) } else { left };
-            let go_on = if resume { ended == NoPlanReason::IterationBudget } else { ended == NoPlanReason::Undecided };
+            let checks = stretch.checks.map_or(left, |c| left.min(c));
+            let go_on =
+                if stretch.resume { ended == NoPlanReason::IterationBudget } else { ended == NoPlanReason::Undecided };
             if !go_on || checks == 0 {
                 continue;
             }
-            ended = match self.depth_first(deviation, lv, Tier::Exact { checks, resolution, resume }, search, work) {
+            let tier = Tier::Exact { checks, resolution: stretch.resolution, resume: stretch.resume };
+            ended = match self.depth_first(deviation, lv, tier, search, work) {
                 Ok(()) => return BandEnd::Found,
                 Err(end) => end.reason,
             };
-            if turns == Turns::AfterProbe
-                && probe
-                && ended != NoPlanReason::TimeBudget
-                && take_turn(self, Proof::Sharp, work)
-            {
-                return BandEnd::Proven(Proof::Sharp);
+            if ended == NoPlanReason::TimeBudget {
+                break;
+            }
+            match stretch.then {
+                Some(Proof::Refined) => {
+                    let refined = self.proof_narrowing(deviation, lv, search, Proof::Refined, work);
+                    if refined.proven {
+                        return BandEnd::Proven(Proof::Refined);
+                    }
+                    // The sharp proof at once where the set is narrow (as in `take_turns`), or
+                    // where the bin centres are done (as after a probe).
+                    if refined.narrowest <= SHARP_FIRST_BINS || ended == NoPlanReason::Undecided {
+                        sharp_taken = true;
+                        if take_turn(self, Proof::Sharp, work) {
+                            return BandEnd::Proven(Proof::Sharp);
+                        }
+                    }
+                }
+                Some(Proof::Sharp) if !sharp_taken => {
+                    sharp_taken = true;
+                    if take_turn(self, Proof::Sharp, work) {
+                        return BandEnd::Proven(Proof::Sharp);
+                    }
+                }
+                _ => {}
             }
         }
         if turns != Turns::Never && ended != NoPlanReason::TimeBudget && take_turn(self, Proof::Fine, work) {
@@ -1169,6 +1212,46 @@ enum Turns {
     SharpFirst,
     /// The fine one at the end (the sharp one ran at the refinement's pause).
     FineOnly,
+    /// The refined proof after the first `STEPS_FIRST_CHECKS` steps, the sharp one after
+    /// `BAND_PROBE_CHECKS`, the fine one at the end: where the query-time search found no
+    /// certified first step, so that the refined proof has not run yet.
+    StepsFirst,
+}
+
+/// One stretch of the band's exact search: its lattice (`resolution` elements a bin), at most
+/// `checks` exact steps (`None`: what the budget leaves), whether it resumes the stretch
+/// before, and the proof that follows where it ends unfinished.
+#[derive(Debug, Clone, Copy)]
+struct Stretch {
+    resolution: usize,
+    checks: Option<u64>,
+    resume: bool,
+    then: Option<Proof>,
+}
+
+impl Turns {
+    /// The band's stretches in order: the bin centres in one or two probes and the rest,
+    /// then the finer lattice.
+    fn stretches(self) -> &'static [Stretch] {
+        const fn centres(checks: Option<u64>, resume: bool, then: Option<Proof>) -> Stretch {
+            Stretch { resolution: 1, checks, resume, then }
+        }
+        const REST: Stretch = centres(None, true, None);
+        const FINER: Stretch = Stretch { resolution: FINE_RESOLUTION, checks: None, resume: false, then: None };
+        const AFTER_PROBE: &[Stretch] = &[centres(Some(BAND_PROBE_CHECKS), false, Some(Proof::Sharp)), REST, FINER];
+        const STEPS_FIRST: &[Stretch] = &[
+            centres(Some(STEPS_FIRST_CHECKS), false, Some(Proof::Refined)),
+            centres(Some(BAND_PROBE_CHECKS - STEPS_FIRST_CHECKS), true, Some(Proof::Sharp)),
+            REST,
+            FINER,
+        ];
+        const PLAIN: &[Stretch] = &[centres(Some(BAND_PROBE_CHECKS), false, None), REST, FINER];
+        match self {
+            Turns::AfterProbe => AFTER_PROBE,
+            Turns::StepsFirst => STEPS_FIRST,
+            Turns::Never | Turns::SharpFirst | Turns::FineOnly => PLAIN,
+        }
+    }
 }
 
 /// Where the refined proof's reachable set narrows to this many bins or fewer at some level,
@@ -1405,6 +1488,8 @@ struct Work {
     band_edges: u64,
     /// The proofs taken at the refinement's pause, if it paused.
     early: Option<EarlyProofs>,
+    /// The query-time search found no certified first step.
+    stuck_at_start: bool,
 }
 
 /// The query-time proofs taken where the refinement's search paused (`REFINED_PAUSE`).
