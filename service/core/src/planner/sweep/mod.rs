@@ -585,7 +585,7 @@ impl<'a> Sweep<'a> {
     fn early_proofs(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work) -> EarlyProofs {
         let refined = self.proof_narrowing(deviation, lv, search, Proof::Refined, work);
         let mut early = EarlyProofs { refined, sharp: false, proven: refined.proven.then_some(Proof::Refined) };
-        if !refined.proven && self.options.resolve_band && refined.narrowest <= SHARP_FIRST_BINS {
+        if !refined.proven && self.options.resolve_band && refined.sharp_next() {
             early.sharp = true;
             if self.proof_narrowing(deviation, lv, search, Proof::Sharp, work).proven {
                 early.proven = Some(Proof::Sharp);
@@ -821,7 +821,7 @@ impl<'a> Sweep<'a> {
         work.band_used = true;
         let turns = if work.early.is_some_and(|e| e.sharp) {
             Turns::FineOnly
-        } else if refined.narrowest <= SHARP_FIRST_BINS {
+        } else if refined.sharp_next() {
             Turns::SharpFirst
         } else {
             Turns::AfterProbe
@@ -865,7 +865,7 @@ impl<'a> Sweep<'a> {
                     }
                     // The sharp proof at once where the set is narrow (as in `take_turns`), or
                     // where the bin centres are done (as after a probe).
-                    if refined.narrowest <= SHARP_FIRST_BINS || ended == NoPlanReason::Undecided {
+                    if refined.sharp_next() || ended == NoPlanReason::Undecided {
                         sharp_taken = true;
                         if take_turn(self, Proof::Sharp, work) {
                             return BandEnd::Proven(Proof::Sharp);
@@ -1220,7 +1220,7 @@ enum Turns {
 
 /// One stretch of the band's exact search: its lattice (`resolution` elements a bin), at most
 /// `checks` exact steps (`None`: what the budget leaves), whether it resumes the stretch
-/// before, and the proof that follows where it ends unfinished.
+/// before, and the proof that follows where it ends without a plan, in time.
 #[derive(Debug, Clone, Copy)]
 struct Stretch {
     resolution: usize,
@@ -1262,6 +1262,13 @@ impl Turns {
 /// 2 ms 468 → 376 at 1 bin, but 495 at 2 bins, where 8 of 24 such solves had plans and paid
 /// for the proof first.
 const SHARP_FIRST_BINS: usize = 1;
+
+impl proofs::ProofRun {
+    /// Whether the sharp proof goes next: this proof's set narrowed to `SHARP_FIRST_BINS`.
+    fn sharp_next(&self) -> bool {
+        self.narrowest <= SHARP_FIRST_BINS
+    }
+}
 
 /// How the band's resolution ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
