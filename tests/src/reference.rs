@@ -45,6 +45,11 @@ pub struct ReferenceChecker<'a> {
     pub sweep: f64,
 }
 
+/// The largest clearance (m) [`ReferenceChecker::plan_clearance`] looks for.
+pub const CLEARANCE_CAP: f64 = 0.2;
+/// The resolution (m) of [`ReferenceChecker::plan_clearance`].
+pub const CLEARANCE_STEP: f64 = 1e-4;
+
 impl<'a> ReferenceChecker<'a> {
     /// A checker with the default 5 mm sweep.
     pub fn new(map: &'a Map, system: SystemParams) -> Self {
@@ -106,6 +111,37 @@ impl<'a> ReferenceChecker<'a> {
             let p = path.at(s);
             self.is_free(p[0], p[1], theta)
         })
+    }
+
+    /// A valid plan's clearance: the largest inflation d (m, to within [`CLEARANCE_STEP`], at
+    /// most [`CLEARANCE_CAP`]) of the human's and the robot's radii and of each side of the
+    /// table with which it still passes [`Self::check_plan`]; `None` for an invalid plan.
+    /// (The planners report the clearance they certify, which may be less.)
+    pub fn plan_clearance(&self, theta0: f64, human_path: &[[f64; 2]], waypoints: &[[f64; 2]]) -> Option<f64> {
+        let passes = |d: f64| {
+            let mut system = self.system;
+            system.human_radius += d;
+            system.robot_radius += d;
+            system.table_length += 2.0 * d;
+            system.table_width += 2.0 * d;
+            Self { system, ..*self }.check_plan(theta0, human_path, waypoints).is_ok()
+        };
+        if !passes(0.0) {
+            return None;
+        }
+        let (mut lo, mut hi) = (0.0, CLEARANCE_CAP);
+        if passes(hi) {
+            return Some(hi);
+        }
+        while hi - lo > CLEARANCE_STEP {
+            let mid = 0.5 * (lo + hi);
+            if passes(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(lo)
     }
 
     /// Checks a plan against SPEC §6.

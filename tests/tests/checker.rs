@@ -65,12 +65,18 @@ fn on_every_shared_map() {
 }
 
 /// Configurations a hair away from a wall: where the narrow phase decides.
-#[test]
-fn at_contact_distance_from_a_wall() {
+/// A 5 × 6 m free map with a wall across it at y ∈ [5.00, 5.05].
+fn map_with_a_wall() -> Map {
     let mut map = Map::filled(100, 120, 0.05, nalgebra::Point2::origin(), tandem_core::map::CellState::Free).unwrap();
     for i in 0..100 {
-        map.set_cell(i, 100, tandem_core::map::CellState::Occupied); // wall y ∈ [5.00, 5.05]
+        map.set_cell(i, 100, tandem_core::map::CellState::Occupied);
     }
+    map
+}
+
+#[test]
+fn at_contact_distance_from_a_wall() {
+    let map = map_with_a_wall();
     let system = SystemParams::default();
     let fast = CollisionChecker::new(&map, &system, &CheckerOptions::default()).unwrap();
     let reference = ReferenceChecker::new(&map, system);
@@ -91,6 +97,26 @@ fn at_contact_distance_from_a_wall() {
             if gap < 0.0 {
                 assert!(!reference.is_free(1.0, y, down), "gap {gap} should be blocked");
             }
+        }
+    }
+}
+
+/// `plan_clearance` measures the gap a plan keeps: the human walking parallel to a wall at a
+/// known gap, the robot and the table turned away from it, keeps that gap (to the reference's
+/// resolution); a plan through the wall has none.
+#[test]
+fn a_plan_keeps_the_clearance_the_reference_measures() {
+    let map = map_with_a_wall();
+    let system = SystemParams::default();
+    let reference = ReferenceChecker::new(&map, system);
+    let down = -std::f64::consts::FRAC_PI_2;
+    for gap in [-0.005, 0.005, 0.012, 0.03] {
+        let y = 5.0 - system.human_radius - gap;
+        let path = [[1.0, y], [4.0, y]];
+        let plan = [[0.0, down], [3.0, down]];
+        match reference.plan_clearance(down, &path, &plan) {
+            Some(c) => assert!((c - gap).abs() <= 2.0 * tandem_tests::reference::CLEARANCE_STEP, "gap {gap}: {c}"),
+            None => assert!(gap < 0.0, "gap {gap}: a valid plan"),
         }
     }
 }

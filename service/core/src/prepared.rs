@@ -260,6 +260,8 @@ pub struct PreparedMap {
     /// Padded grid placement (the checker's).
     origin: Point2<f64>,
     res: f64,
+    /// 1 / `res`: lookups multiply (a division's latency is that of ~4 multiplications).
+    inv_res: f64,
     width: usize,
     height: usize,
     tiles_x: usize,
@@ -468,6 +470,7 @@ impl PreparedMap {
             margin,
             origin,
             res,
+            inv_res: 1.0 / res,
             width,
             height,
             tiles_x,
@@ -542,12 +545,12 @@ impl PreparedMap {
     /// padded grid, whose cell (1, 1) is the map's (0, 0)).
     pub fn cell_of(&self, p: Point2<f64>) -> (i64, i64) {
         // Saturating casts without a libm call; NaN becomes 0, which lies in the blocking ring.
-        (floor_to_i64((p.x - self.origin.x) / self.res), floor_to_i64((p.y - self.origin.y) / self.res))
+        (floor_to_i64((p.x - self.origin.x) * self.inv_res), floor_to_i64((p.y - self.origin.y) * self.inv_res))
     }
 
     /// `p` in padded-grid units: cell (ix, iy) spans [ix, ix + 1) × [iy, iy + 1).
     pub fn grid_coords(&self, p: Point2<f64>) -> (f64, f64) {
-        ((p.x - self.origin.x) / self.res, (p.y - self.origin.y) / self.res)
+        ((p.x - self.origin.x) * self.inv_res, (p.y - self.origin.y) * self.inv_res)
     }
 
     /// The masks of padded cell (ix, iy) and whether the human is blocked everywhere in it
@@ -636,8 +639,8 @@ impl PreparedMap {
     /// |x − y| (m): d(y) − |x − y| ≤ dist(x) ≤ d(y) + |x − y|, up to 10 µm of f32 rounding
     /// (callers add it). Outside the lattice everything blocks: (0, 0).
     fn lattice_distance(&self, x: Point2<f64>) -> (f64, f64) {
-        let half = 0.5 * self.res;
-        let (fx, fy) = ((x.x - self.origin.x) / half, (x.y - self.origin.y) / half);
+        let (half, per_half) = (0.5 * self.res, 2.0 * self.inv_res);
+        let (fx, fy) = ((x.x - self.origin.x) * per_half, (x.y - self.origin.y) * per_half);
         // Nearest lattice point (no libm rounding: the default target lacks SSE4.1), ties to
         // even; any lattice point gives a valid bound, and a value off the grid fails the
         // range test. Two `floor_to_i64` here cost 5.4 % of the sweep's instructions on the

@@ -1,5 +1,8 @@
-//! `validate PLANS.json [--map M.yaml]`: checks every plan with a plan in a plans file against
-//! the reference checker and prints what it found. Exit 1 if any plan is invalid.
+//! `validate PLANS.json [--map M.yaml] [--clearance]`: checks every plan with a plan in a plans
+//! file against the reference checker and prints what it found. Exit 1 if any plan is
+//! invalid. With `--clearance`, also each valid plan's clearance under the reference checker:
+//! the largest inflation of every part of the footprint (the discs' radii, the table's sides)
+//! with which the plan still passes, to 0.1 mm; the planners report only what they certify.
 
 use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
@@ -8,12 +11,20 @@ use tandem_core::record::{MapRef, PlansFile};
 use tandem_tests::reference::ReferenceChecker;
 
 fn main() -> Result<ExitCode> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    const USAGE: &str = "usage: validate PLANS.json [--map M.yaml] [--clearance]";
+    if args.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{USAGE}");
+        return Ok(ExitCode::SUCCESS);
+    }
+    let clearance = args.iter().any(|a| a == "--clearance");
+    args.retain(|a| a != "--clearance");
     let (file, map_override) = match args.as_slice() {
         [f] => (f.clone(), None),
         [f, flag, m] if flag == "--map" => (f.clone(), Some(m.clone())),
-        _ => bail!("usage: validate PLANS.json [--map M.yaml]"),
+        _ => bail!(USAGE),
     };
+    let mut clearances = Clearances::default();
     let text = std::fs::read_to_string(&file).with_context(|| format!("{file}: cannot read"))?;
     let records =
         serde_json::from_str::<PlansFile>(&text).with_context(|| format!("{file}: not a plans file"))?.into_records();
@@ -33,8 +44,46 @@ fn main() -> Result<ExitCode> {
         if let Err(v) = checker.check_plan(r.theta0, &r.human_path, &r.waypoints) {
             invalid += 1;
             println!("plan {i} (case {:?}): INVALID: {v:?}", r.case);
+        } else if clearance && let Some(c) = checker.plan_clearance(r.theta0, &r.human_path, &r.waypoints) {
+            println!("plan {i} (case {:?}): clearance {:.1} mm", r.case, c * 1e3);
+            clearances.add(c, r.stats.band_checks.is_some());
         }
     }
     println!("{checked} plans checked, {invalid} invalid, {} without a plan", records.len() - checked);
+    if clearance {
+        clearances.print();
+    }
     Ok(if invalid == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+/// The valid plans' clearances, all and those the sweep's band found (`band_checks` set).
+#[derive(Default)]
+struct Clearances {
+    all: Vec<f64>,
+    band: Vec<f64>,
+}
+
+impl Clearances {
+    fn add(&mut self, c: f64, band: bool) {
+        self.all.push(c);
+        if band {
+            self.band.push(c);
+        }
+    }
+    fn print(&mut self) {
+        for (name, v) in [("all plans", &mut self.all), ("band plans", &mut self.band)] {
+            if v.is_empty() {
+                continue;
+            }
+            v.sort_by(f64::total_cmp);
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            println!(
+                "clearance of {name} ({}): median {:.1} mm, mean {:.1} mm, min {:.1} mm",
+                v.len(),
+                v[v.len() / 2] * 1e3,
+                mean * 1e3,
+                v[0] * 1e3
+            );
+        }
+    }
 }

@@ -64,6 +64,8 @@ pub struct CollisionChecker {
     system: SystemParams,
     margin: f64,
     res: f64,
+    /// 1 / `res`: lookups multiply (a division's latency is that of ~4 multiplications).
+    inv_res: f64,
     /// World position of the lower-left corner of the padded grid.
     origin: Point2<f64>,
     /// Padded grid: the map plus one blocking ring, since outside the image blocks.
@@ -127,6 +129,7 @@ impl CollisionChecker {
             system: *system,
             margin,
             res,
+            inv_res: 1.0 / res,
             origin,
             width,
             height,
@@ -339,8 +342,8 @@ impl CollisionChecker {
 
     /// The padded-grid index of the cell containing `p`, if inside the padded grid.
     fn index(&self, p: Point2<f64>) -> Option<usize> {
-        let fx = (p.x - self.origin.x) / self.res;
-        let fy = (p.y - self.origin.y) / self.res;
+        let fx = (p.x - self.origin.x) * self.inv_res;
+        let fy = (p.y - self.origin.y) * self.inv_res;
         // NaN fails both comparisons, so it never indexes. In range, truncation is the floor
         // (`f64::floor` is a libm call on the default target: 7 % of an RRT solve), through
         // `i64` because a cast to `usize` must also handle values past 2⁶³ (2.3 % of the
@@ -488,7 +491,8 @@ impl TileIndex {
         mut test: impl FnMut(&[f64; 2]) -> bool,
     ) -> bool {
         let tile_m = TILE as f64 * checker.res;
-        let tile = |v: f64| floor_to_i64(v / tile_m);
+        let tiles_per_m = checker.inv_res / TILE as f64;
+        let tile = |v: f64| floor_to_i64(v * tiles_per_m);
         let (lo_x, hi_x) = (tile(c.x - reach_x - checker.origin.x), tile(c.x + reach_x - checker.origin.x));
         let (lo_y, hi_y) = (tile(c.y - reach_y - checker.origin.y), tile(c.y + reach_y - checker.origin.y));
         if hi_x < 0 || hi_y < 0 {

@@ -80,10 +80,11 @@ impl<'a> MotionChecker<'a> {
         let m = self.checker.safety_margin();
         let slack = 0.1 * m;
         let (mut t, mut c) = (0.0, from_clearance);
-        // (A NaN or zero `total` ends it at once: at `to`.)
-        while t + (c + to_clearance - slack) / total < 1.0 {
+        // (A NaN or zero `total` ends it at once, at `to`: its reciprocal is NaN or ∞.)
+        let per_total = 1.0 / total;
+        while t + (c + to_clearance - slack) * per_total < 1.0 {
             // Short of `to`, whose clearance is at least m.
-            t += (c + m - slack) / total;
+            t += (c + m - slack) * per_total;
             match self.state_clearance(State::new(from.s + t * ds, from.theta + t * dtheta)) {
                 Some(next) => c = next,
                 None => return false,

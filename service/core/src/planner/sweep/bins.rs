@@ -62,6 +62,47 @@ pub(super) fn sweep_range(a: usize, b: usize) -> BinMask {
     }
     m
 }
+/// The middle of the run of set bins of `m` (the circle wraps) that holds bin `c`, or, where
+/// `c` is clear, of the run nearest it (the one above at equal distance); `c` where `m` is
+/// empty or full. A run of even length takes the lower of its two middles.
+pub(super) fn run_middle(m: BinMask, c: usize) -> usize {
+    if is_empty(m) {
+        return c;
+    }
+    let r = rotated_to(m, c);
+    if r[0] & 1 == 0 {
+        // The nearest set bin: up by the clear bins from c, or down by those below c + 1.
+        let (up, down) = (trailing_zeros(r), leading_zeros(r) + 1);
+        let near = if up <= down { c + up } else { c + BINS - down };
+        return run_middle(m, near % BINS);
+    }
+    let (above, below) = (trailing_zeros(not(r)), leading_zeros(not(r)));
+    if above == BINS {
+        return c;
+    }
+    // The run spans c − below ..= c + above − 1.
+    let (lo, hi) = (-(below as i64), above as i64 - 1);
+    wrap_bin(c as i64 + (lo + hi).div_euclid(2))
+}
+/// `m` rotated so that bin `k` becomes bin 0.
+fn rotated_to(m: BinMask, k: usize) -> BinMask {
+    let (w, b) = (k / 64, k % 64);
+    std::array::from_fn(|i| {
+        let (lo, hi) = (m[(i + w) & 3], m[(i + w + 1) & 3]);
+        if b == 0 { lo } else { lo >> b | hi << (64 - b) }
+    })
+}
+fn not(m: BinMask) -> BinMask {
+    [!m[0], !m[1], !m[2], !m[3]]
+}
+/// Clear bins from bin 0 up to the first set one (BINS when none is).
+fn trailing_zeros(m: BinMask) -> usize {
+    m.iter().enumerate().find(|(_, w)| **w != 0).map_or(BINS, |(i, w)| i * 64 + w.trailing_zeros() as usize)
+}
+/// Clear bins from bin BINS − 1 down to the first set one (BINS when none is).
+fn leading_zeros(m: BinMask) -> usize {
+    m.iter().rev().enumerate().find(|(_, w)| **w != 0).map_or(BINS, |(i, w)| i * 64 + w.leading_zeros() as usize)
+}
 /// The bins of `m`, ascending.
 pub(super) fn bits(m: BinMask) -> impl Iterator<Item = usize> {
     (0..4).flat_map(move |w| {
@@ -89,5 +130,41 @@ mod tests {
         assert_eq!(sweep_range(254, 1), set(set(set(single(254), 255), 0), 1));
         assert_eq!(dilate_within(single(10), 3, set(set(single(10), 11), 13)), set(single(10), 11));
         assert_eq!(bits(set(single(3), 200)).collect::<Vec<_>>(), vec![3, 200]);
+    }
+
+    /// `run_middle` against a bin-by-bin walk, on runs that wrap, cross words and are apart.
+    #[test]
+    fn run_middles_match_a_walk() {
+        let walk = |m: BinMask, c: usize| -> usize {
+            if is_empty(m) || count(m) == BINS {
+                return c;
+            }
+            let near =
+                (0..BINS as i64).flat_map(|d| [c as i64 + d, c as i64 - d]).map(wrap_bin).find(|&b| has(m, b)).unwrap();
+            let (mut lo, mut hi) = (0i64, 0i64);
+            while has(m, wrap_bin(near as i64 + hi + 1)) {
+                hi += 1;
+            }
+            while has(m, wrap_bin(near as i64 + lo - 1)) {
+                lo -= 1;
+            }
+            wrap_bin(near as i64 + (lo + hi).div_euclid(2))
+        };
+        let range = |a: usize, b: usize| (a..=b).fold([0; 4], |m, x| set(m, x % BINS));
+        let masks = [
+            [0; 4],
+            [u64::MAX; 4],
+            range(10, 20),
+            range(60, 70),
+            range(250, 260),
+            or(range(5, 8), range(100, 140)),
+            or(range(0, 0), range(128, 129)),
+            or(range(30, 31), range(200, 255)),
+        ];
+        for m in masks {
+            for c in [0, 1, 7, 9, 15, 63, 64, 65, 100, 127, 128, 129, 180, 254, 255] {
+                assert_eq!(run_middle(m, c), walk(m, c), "{m:x?} from {c}");
+            }
+        }
     }
 }

@@ -21,12 +21,12 @@
 //! may leave no bin centre free at some level (at 2.2 m a bin is 5.4 cm of the robot's
 //! travel) while an orientation between them is.
 
-use super::bins::{and, grow1, has, sweep_range};
+use super::bins::{and, grow1, has, run_middle, sweep_range};
 use super::{Levels, Sweep, Work};
 use crate::collision::{MotionChecker, State};
 use crate::deviation::Deviation;
 use crate::planner::{NoPlanReason, Search};
-use crate::prepared::{BIN_WIDTH, BINS};
+use crate::prepared::{BIN_WIDTH, BINS, bin_center};
 use crate::system::wrap_angle;
 use nalgebra::Point2;
 use std::f64::consts::{PI, TAU};
@@ -139,6 +139,10 @@ impl Sweep<'_> {
         };
         let grid = Grid::new(r, deviation.theta0());
         self.grid = grid;
+        // (Per level once, not per expansion: `nearest` is a float remainder, a libm call that
+        // took a quarter of an exhaustive band search's instructions.)
+        self.preferred_states.clear();
+        self.preferred_states.extend(self.preferred.iter().map(|&theta| grid.nearest(theta)));
         let mut motion = MotionChecker::new(prepared.band_checker(), deviation.path());
         let n = lv.n;
         let states = grid.states();
@@ -253,9 +257,9 @@ impl Sweep<'_> {
     fn next_turn(&mut self, i: usize, a: usize, grid: &Grid, m: usize) -> Option<i64> {
         let most = (grid.r * m) as i64;
         let previous = if grid.signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };
-        let (centre, sign) = match self.preferred.get(i + 1) {
-            Some(&theta) => {
-                let want = grid.signed(grid.nearest(theta), a);
+        let (centre, sign) = match self.preferred_states.get(i + 1) {
+            Some(&state) => {
+                let want = grid.signed(state, a);
                 let centre = want.clamp(-most, most);
                 let sign = if want != centre { -want.signum() } else { previous };
                 (centre, sign)
@@ -301,6 +305,25 @@ impl Sweep<'_> {
                 g = grow1(g);
             }
             self.goal_side[i] = and(g, maybe(self.points[i]));
+        }
+        self.masks_goal_side.clone_from(&self.goal_side);
+    }
+
+    /// Points the band's searches at the middle of the corridor the masks leave: per level,
+    /// the middle of the run of [`Self::goal_side`]'s bins (by the masks alone, so the same
+    /// whether the proofs take turns or race) that holds the level before's middle, from
+    /// θ0's bin. The least-rotation order keeps its orientation until a wall stops it, so its
+    /// plans scraped the walls (the soak's 31 band plans: 1.3 mm median clearance under the
+    /// reference checker) and it backed out of the dead ends beside them; in the middle they
+    /// keep 23 mm, and the band's solves on the soak's 200 cost a quarter fewer instructions.
+    /// They turn more: 49 rad against 26 over those 31 plans.
+    pub(super) fn keep_to_corridor(&mut self, lv: &Levels) {
+        self.goal_side(lv);
+        self.preferred.clear();
+        let mut middle = lv.b0;
+        for set in &self.masks_goal_side {
+            middle = run_middle(*set, middle);
+            self.preferred.push(bin_center(middle));
         }
     }
 

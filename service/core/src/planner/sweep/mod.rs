@@ -282,14 +282,20 @@ pub struct Sweep<'a> {
     /// Per level: the bins from which the end may still be reached ([`Self::goal_side`]);
     /// empty until a depth-first search of this solve needs it.
     goal_side: Vec<BinMask>,
+    /// [`Self::goal_side`] as the masks alone give it, before any proof narrowed it: what the
+    /// band's corridor follows ([`Sweep::keep_to_corridor`]), the same on either thread.
+    masks_goal_side: Vec<BinMask>,
     clearance: KnownValues<f32>,
     /// The orientation lattice `bins` is on.
     grid: Grid,
     /// Depth-first search: deepest level reached.
     deepest: usize,
-    /// Per level: the predicted orientation the search tries first ([`Sweep::follow`]);
+    /// Per level: the orientation the depth-first search steers to first, the prediction
+    /// ([`Sweep::follow`]) or, in the band, the corridor's middle ([`Sweep::keep_to_corridor`]);
     /// empty: least rotation first.
     preferred: Vec<f64>,
+    /// `preferred` on the lattice of the running depth-first search.
+    preferred_states: Vec<usize>,
     /// Set by the proof thread once it has proven no passage: the band's search stops
     /// (shared with that thread, hence not a plain bool).
     stop: Arc<AtomicBool>,
@@ -408,10 +414,12 @@ impl<'a> Sweep<'a> {
             visited: Vec::new(),
             cursor: Vec::new(),
             goal_side: Vec::new(),
+            masks_goal_side: Vec::new(),
             clearance: KnownValues::default(),
             grid: Grid::new(1, 0.0),
             deepest: 0,
             preferred: Vec::new(),
+            preferred_states: Vec::new(),
             stop: Arc::new(AtomicBool::new(false)),
             outer_sets: Vec::new(),
         }
@@ -829,10 +837,27 @@ impl<'a> Sweep<'a> {
         self.band(deviation, lv, search, work, turns)
     }
 
-    /// The band's exact search: the bin centres first, pausing after `BAND_PROBE_CHECKS`
-    /// steps (most band plans need fewer), then the rest of them, then (where they have no
-    /// plan) the finer lattice; the proofs take their `turns` in between.
+    /// The band's exact search, along the middle of the corridor the masks leave: the bin
+    /// centres first, pausing after `BAND_PROBE_CHECKS` steps (most band plans need fewer),
+    /// then the rest of them, then (where they have no plan) the finer lattice; the proofs
+    /// take their `turns` in between.
     fn band(&mut self, deviation: &Deviation, lv: &Levels, search: &Search, work: &mut Work, turns: Turns) -> BandEnd {
+        // (Only `solve` gets here, with no prediction to follow.)
+        self.keep_to_corridor(lv);
+        let end = self.band_stretches(deviation, lv, search, work, turns);
+        self.preferred.clear();
+        end
+    }
+
+    /// [`Self::band`]'s stretches and the proofs' turns between them.
+    fn band_stretches(
+        &mut self,
+        deviation: &Deviation,
+        lv: &Levels,
+        search: &Search,
+        work: &mut Work,
+        turns: Turns,
+    ) -> BandEnd {
         let take_turn = |sweep: &mut Self, proof: Proof, work: &mut Work| {
             sweep.proof_narrowing(deviation, lv, search, proof, work).proven
         };
