@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
 use std::process::ExitCode;
 use tandem_core::record::{MapRef, PlansFile};
+use tandem_core::stats::{quantile, sorted_finite};
 use tandem_tests::reference::ReferenceChecker;
 
 fn main() -> Result<ExitCode> {
@@ -70,19 +71,20 @@ impl Clearances {
             self.band.push(c);
         }
     }
-    fn print(&mut self) {
-        for (name, v) in [("all plans", &mut self.all), ("band plans", &mut self.band)] {
-            if v.is_empty() {
+    fn print(&self) {
+        for (name, values) in [("all plans", &self.all), ("band plans", &self.band)] {
+            let v = sorted_finite(values.iter().copied());
+            let (Some(median), Some(q1), Some(min)) = (quantile(&v, 0.5), quantile(&v, 0.25), v.first()) else {
                 continue;
-            }
-            v.sort_by(f64::total_cmp);
+            };
             let mean = v.iter().sum::<f64>() / v.len() as f64;
             println!(
-                "clearance of {name} ({}): median {:.1} mm, mean {:.1} mm, min {:.1} mm",
+                "clearance of {name} ({}): median {:.1} mm, mean {:.1} mm, 25th percentile {:.1} mm, min {:.1} mm",
                 v.len(),
-                v[v.len() / 2] * 1e3,
+                median * 1e3,
                 mean * 1e3,
-                v[0] * 1e3
+                q1 * 1e3,
+                min * 1e3
             );
         }
     }

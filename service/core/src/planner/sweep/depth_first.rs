@@ -14,6 +14,10 @@
 //! query-time refinement therefore hands a plane to the forward sets (`refined_sets`), which
 //! take the same plan in this search's order.
 //!
+//! **Order.** The query-time refinement takes the least rotation first (stay, then the
+//! smallest turn); the band steers to the middle of the corridor the masks leave
+//! ([`Sweep::keep_to_corridor`]), and a guided search to GuidanceNet's prediction.
+//!
 //! **Resolution.** States are orientations θ_f = −π + (f + ½)·w/r on a lattice `r` times
 //! finer than the bins (r = 1: the bin centres), at the inner levels; a step turns by at
 //! most r·m lattice steps, i.e. m bins, and the start is θ0 itself. The band searches at
