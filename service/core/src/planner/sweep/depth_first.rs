@@ -172,7 +172,7 @@ impl Sweep<'_> {
             0.0
         };
         // Level 1's candidates: within the turn bound from θ0, least rotation first (or
-        // nearest the prediction first).
+        // nearest the prediction or the corridor's middle first).
         let reach = (grid.r * lv.m) as i64 + 1;
         let aim = self.preferred.get(1).map(|&t| wrap_angle(t - deviation.theta0()));
         let mut first: Vec<(f64, f64, usize)> = (-reach..=reach)
@@ -256,8 +256,9 @@ impl Sweep<'_> {
 
     /// The next turn (in lattice steps) to try from state `a` at level i ≥ 1, advancing its
     /// cursor; `None` when every turn within the bound ±r·m has been tried. The order is by
-    /// distance from a centre: no turn (least rotation), or the turn nearest the predicted
-    /// orientation at level i + 1 when there is one; ties go the previous step's way.
+    /// distance from a centre: no turn (least rotation), or the turn nearest the preferred
+    /// orientation at level i + 1 when there is one (the prediction, or the corridor's
+    /// middle); ties go the previous step's way.
     fn next_turn(&mut self, i: usize, a: usize, grid: &Grid, m: usize) -> Option<i64> {
         let most = (grid.r * m) as i64;
         let previous = if grid.signed(a, self.bins[i - 1]) < 0 { -1 } else { 1 };

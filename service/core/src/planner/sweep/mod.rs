@@ -145,7 +145,8 @@ impl Default for SweepOptions {
 }
 
 /// What the sweep's plan is best at, among the plans its masks certify (a plan the query-time
-/// search or the band finds is the first it meets, least rotation first, either way).
+/// search or the band finds is the first it meets, either way: least rotation first, and in
+/// the band the corridor's middle first).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Objective {
