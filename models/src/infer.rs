@@ -25,7 +25,7 @@ use std::path::Path;
 /// One LSTM direction, laid out for the per-step loops.
 #[derive(Debug, Clone)]
 struct FastLstm {
-    /// `W_hh` transposed: `[H, 4H]`, so that gates += h[j] · row j.
+    /// `W_hh` transposed: `[H, 4H]`, so that `gates += h[j] · row j`.
     w_hh_t: Vec<f32>,
 }
 
@@ -421,7 +421,7 @@ fn max_pool(input: &[f32], r: usize, p: usize, out: &mut [f32]) {
     }
 }
 
-/// out += Σ_j x[j] · w_t[j, ·], with `w_t` row-major `[x.len(), out.len()]`, row by row so
+/// `out += Σ_j x[j] · w_t[j, ·]`, with `w_t` row-major `[x.len(), out.len()]`, row by row so
 /// that the inner loop vectorises; zero inputs (ReLU features, blocked profile bins) are
 /// skipped. (Sixteen outputs accumulated in registers over all of x measured slower here:
 /// 214 vs 150 µs for a map-prepared prediction, T = 7, H = 64.)

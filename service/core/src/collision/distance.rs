@@ -38,7 +38,7 @@ impl Scratch {
         Self { v: vec![0; n], z: vec![0.0; n + 1], out: vec![0.0; n] }
     }
 
-    /// out[q] = min_p (f[p] + (q − p)²).
+    /// `out[q] = min_p (f[p] + (q − p)²)`.
     fn transform(&mut self, f: &[f32]) {
         let n = f.len();
         let Some(first) = f.iter().position(|x| x.is_finite()) else {

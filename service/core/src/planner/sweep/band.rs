@@ -1,7 +1,7 @@
 //! The band: what the masks and the query-time search leave open, resolved by the band's
-//! exact depth-first search and the query-time proofs, taking turns on this thread or racing
-//! on two ([`SweepOptions::parallel_proofs`]). The module docs of [`super`] say in which order
-//! and why.
+//! exact depth-first search and the query-time proofs, taking turns on this thread or
+//! racing on two ([`super::SweepOptions::parallel_proofs`]). The module docs of [`super`]
+//! say in which order and why.
 
 use super::depth_first::{FINE_RESOLUTION, Tier};
 use super::proofs::{self, Proof, Prover};
@@ -138,7 +138,7 @@ impl Sweep<'_> {
     }
 
     /// What the masks and the query-time search leave open: the query-time proofs against
-    /// the band's exact search for a plan. With [`SweepOptions::parallel_proofs`] the
+    /// the band's exact search for a plan. With [`super::SweepOptions::parallel_proofs`] the
     /// proofs run on a thread of their own and the side that decides first stops the other;
     /// otherwise they take turns (the refined proof, the bin centres up to
     /// `BAND_PROBE_CHECKS` steps, the sharp proof — first, where the refined proof's set
