@@ -64,7 +64,6 @@ fn on_every_shared_map() {
     }
 }
 
-/// Configurations a hair away from a wall: where the narrow phase decides.
 /// A 5 × 6 m free map with a wall across it at y ∈ [5.00, 5.05].
 fn map_with_a_wall() -> Map {
     let mut map = Map::filled(100, 120, 0.05, nalgebra::Point2::origin(), tandem_core::map::CellState::Free).unwrap();
@@ -74,6 +73,7 @@ fn map_with_a_wall() -> Map {
     map
 }
 
+/// Configurations a hair away from a wall: where the narrow phase decides.
 #[test]
 fn at_contact_distance_from_a_wall() {
     let map = map_with_a_wall();

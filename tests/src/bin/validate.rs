@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use std::collections::HashMap;
 use std::process::ExitCode;
 use tandem_core::record::{MapRef, PlansFile};
-use tandem_core::stats::{quantile, sorted_finite};
+use tandem_core::stats::Quantiles;
 use tandem_tests::reference::ReferenceChecker;
 
 fn main() -> Result<ExitCode> {
@@ -73,17 +73,16 @@ impl Clearances {
     }
     fn print(&self) {
         for (name, values) in [("all plans", &self.all), ("band plans", &self.band)] {
-            let v = sorted_finite(values.iter().copied());
-            let (Some(median), Some(q1), Some(min)) = (quantile(&v, 0.5), quantile(&v, 0.25), v.first()) else {
-                continue;
-            };
-            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            // (The bisection's clearances are finite: the quantiles see them all.)
+            let Some(q) = Quantiles::of(values) else { continue };
+            let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
             println!(
                 "clearance of {name} ({}): median {:.1} mm, mean {:.1} mm, 25th percentile {:.1} mm, min {:.1} mm",
-                v.len(),
-                median * 1e3,
+                values.len(),
+                q.median * 1e3,
                 mean * 1e3,
-                q1 * 1e3,
+                q.q1 * 1e3,
                 min * 1e3
             );
         }

@@ -23,7 +23,8 @@
 //! vertex), stay valid for 64 % of the deviations, against 80 % unturned (README).
 
 use super::bins::*;
-use super::{Levels, Sweep, start_set};
+use super::inner::start_set;
+use super::{Levels, Sweep};
 use crate::prepared::{BIN_WIDTH, BINS, BinMask};
 
 /// Rotation still needed where S cannot be reached (saturating: no sum reaches it, since a

@@ -118,7 +118,6 @@ mod refined_sets;
 use band::EarlyProofs;
 use bins::*;
 use depth_first::{DeadEnd, FINE_RESOLUTION, Grid, Tier};
-use inner::{greedy_step, nearest_first_step, start_range, start_set};
 use proofs::{Proof, Prover};
 use refined_sets::SetsEnd;
 

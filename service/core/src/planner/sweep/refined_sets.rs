@@ -19,7 +19,8 @@
 
 use super::bins::{and, and_not, bits, dilate_within, grow1, is_empty, or, set, signed, single};
 use super::depth_first::Grid;
-use super::{Levels, Sweep, Work, greedy_step, nearest_first_step, start_range, start_set};
+use super::inner::{greedy_step, nearest_first_step, start_range, start_set};
+use super::{Levels, Sweep, Work};
 use crate::deviation::Deviation;
 use crate::planner::Search;
 use crate::prepared::BinMask;
