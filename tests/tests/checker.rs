@@ -8,7 +8,7 @@ use proptest::test_runner::{Config, RngSeed, TestRunner};
 use tandem_core::collision::{CheckerOptions, CollisionChecker, MotionChecker, State};
 use tandem_core::deviation::HumanPath;
 use tandem_core::map::Map;
-use tandem_core::prepared::{BIN_WIDTH, SHARP_SPLIT};
+use tandem_core::prepared::{BIN_WIDTH, FINE_SPLIT, SHARP_SPLIT};
 use tandem_core::system::{Configuration, SystemParams};
 use tandem_tests::reference::ReferenceChecker;
 
@@ -200,17 +200,23 @@ impl<'m> OuterTests<'m> {
 
 /// The sweep's sharpest proof test never calls a configuration blocked that the reference
 /// calls free: where `orientation_slack` is negative for θ ± δ, every θ' in that range is
-/// blocked under the reference.
+/// blocked under the reference (δ of the sharp test's sub-bins or the fine proof's elements).
 fn sharp_proof_test_is_sound(map: &Map, cases: u32, name: &str) {
     let tests = OuterTests::new(map);
     let OuterTests { prepared, reference, free, .. } = &tests;
-    let delta = 0.5 * BIN_WIDTH / 4.0;
     let mut runner = runner(cases);
-    let strategy =
-        (0..free.len(), -1.0..1.0f64, -1.0..1.0f64, -std::f64::consts::PI..std::f64::consts::PI, -1.0..1.0f64);
+    let strategy = (
+        0..free.len(),
+        -1.0..1.0f64,
+        -1.0..1.0f64,
+        -std::f64::consts::PI..std::f64::consts::PI,
+        -1.0..1.0f64,
+        proptest::sample::select(vec![SHARP_SPLIT, FINE_SPLIT]),
+    );
     let blocked = std::cell::Cell::new(0u32);
     runner
-        .run(&strategy, |(i, dx, dy, theta, t)| {
+        .run(&strategy, |(i, dx, dy, theta, t, split)| {
+            let delta = 0.5 * BIN_WIDTH / split as f64;
             let p = tests.near(i, dx, dy);
             let (x, y) = (p.x, p.y);
             if prepared.orientation_slack(p, theta, delta) < 0.0 {
@@ -249,9 +255,9 @@ fn the_sweeps_sharp_proof_test_is_sound() {
 
 /// The query-time proofs skip every bin that its cell's inner mask certifies free, on the
 /// grounds that no sound outer test can block it. Checked here directly: where the `free`
-/// bit of the human's cell is set for a bin, neither the lattice test, nor the sharp one, nor
-/// the fine proof's test of any of its sub-bins blocks it, and the bin's centre is free
-/// under the reference wherever the human's own disc is.
+/// bit of the human's cell is set for a bin, neither the lattice test, nor the sharp one (nor
+/// its test of any sub-bin), nor the fine proof's of any of its elements blocks it, and the
+/// bin's centre is free under the reference wherever the human's own disc is.
 fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: &str) {
     let tests = OuterTests::new(map);
     let OuterTests { prepared, reference, free, .. } = &tests;
@@ -271,10 +277,17 @@ fn inner_bins_are_never_blocked_by_the_outer_tests(map: &Map, cases: u32, name: 
                 (0..prepared.outer_discs()).map(|d| prepared.outer_disc_slack(p, b, d)).fold(f64::MAX, f64::min);
             near.set(near.get() + u32::from(slack < prepared.sharp_near()));
             prop_assert!(!prepared.certainly_blocked_at(p, b), "{name}: the lattice test blocks inner bin {b} at {p}");
-            prop_assert!(prepared.sharp_outer_slack(p, b) >= 0.0, "{name}: the sharp test blocks inner bin {b} at {p}");
+            prop_assert!(
+                prepared.sharp_outer_slack(p, b, 0).0 >= 0.0,
+                "{name}: the sharp test blocks inner bin {b} at {p}"
+            );
             for f in b * SHARP_SPLIT..(b + 1) * SHARP_SPLIT {
                 let l = prepared.sub_bin_slack(p, f);
-                prop_assert!(l >= 0.0, "{name}: the fine proof's test blocks sub-bin {f} of inner bin {b} at {p}");
+                prop_assert!(l >= 0.0, "{name}: the sharp test blocks sub-bin {f} of inner bin {b} at {p}");
+            }
+            for f in b * FINE_SPLIT..(b + 1) * FINE_SPLIT {
+                let l = prepared.fine_element_slack(p, f);
+                prop_assert!(l >= 0.0, "{name}: the fine proof's test blocks element {f} of inner bin {b} at {p}");
             }
             let centre = -std::f64::consts::PI + (b as f64 + 0.5) * BIN_WIDTH;
             let human_free = reference.is_human_free(p.x, p.y);

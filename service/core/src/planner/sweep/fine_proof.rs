@@ -14,12 +14,13 @@ use super::MAX_LEVELS;
 use super::bins::has;
 use super::depth_first::FINE_RESOLUTION;
 use super::proofs::{ProofRun, Prover};
-use crate::prepared::{BIN_WIDTH, BINS, BinMask, SHARP_SPLIT};
+use crate::prepared::{BIN_WIDTH, BINS, BinMask, FINE_SPLIT};
 use nalgebra::Point2;
 use std::f64::consts::PI;
 
-// The fine lattice's elements are the sharp test's sub-bins (whose unit vectors it reads).
-const _: () = assert!(FINE_RESOLUTION == SHARP_SPLIT);
+// The proof's elements are the states of the band's finer lattice, whose unit vectors the
+// preparation holds.
+const _: () = assert!(FINE_RESOLUTION == FINE_SPLIT);
 
 /// Words of a fine orientation set.
 const WORDS: usize = BINS * FINE_RESOLUTION / 64;
@@ -82,7 +83,7 @@ impl Prover<'_> {
                     if has(free, f / FINE_RESOLUTION) {
                         continue;
                     }
-                    let l = prepared.sub_bin_slack(p, f);
+                    let l = prepared.fine_element_slack(p, f);
                     (slack[f], tested[f]) = (l, i);
                     if l < 0.0 {
                         *bits &= !(1 << (f % 64));

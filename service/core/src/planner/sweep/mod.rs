@@ -59,12 +59,13 @@
 //! [`Search`]'s deadline and iterations: on the bin centres, then on a lattice four times
 //! finer in θ. It either finds a valid plan or answers `no_plan` — never `infeasible`,
 //! which needs a proof. The query-time proofs are tried meanwhile (`proofs`): the refined
-//! one above, the *sharp* one (quarter-bin tests, the table's exact rectangle shrunk by how
-//! far it turns, exact distances where the lattice rounds), and the sharp test on a lattice
-//! finer in θ and s (`fine_proof`). They take turns with the search: the refined proof
-//! first; the sharp one after `BAND_PROBE_CHECKS` steps, which most band plans need fewer
-//! than, or before the first step where the refined proof's reachable set narrowed to
-//! `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one last. Where
+//! one above, the *sharp* one (each bin tested as 16 sub-bins, the table's exact rectangle
+//! shrunk by how far it turns, exact distances where the lattice rounds), and the same test
+//! on a lattice finer in θ and s (`fine_proof`). They take turns with the search: the
+//! refined proof first; the sharp one after `BAND_PROBE_CHECKS` steps, which most band
+//! plans need fewer than, or before the first step where the refined proof's reachable set
+//! narrowed to `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one
+//! last. Where
 //! the query-time search found no certified first step (a start nearer the walls than its
 //! bounds certify), the band's first `STEPS_FIRST_CHECKS` steps go before the refined proof,
 //! since exact checks plan many such starts in a few steps. With

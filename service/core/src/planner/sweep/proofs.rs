@@ -192,6 +192,7 @@ impl Prover<'_> {
         // their `retest`), so that a bin none is due in costs one comparison.
         let mut due = [0usize; BINS];
         let (mut sharp_slack, mut sharp_tested) = ([f64::NEG_INFINITY; BINS], [0usize; BINS]);
+        let mut sharp_open = [0u8; BINS];
         let sharp_near = prepared.sharp_near();
         let (b0, _) = bin_of(deviation.theta0());
         let (_, masks, allowed) = at(0);
@@ -249,14 +250,14 @@ impl Prover<'_> {
                     if !sharp_here || !has(r, b) {
                         continue;
                     }
-                    // Near an obstacle (a disc's slack below `sharp_near`, under which a quarter
-                    // bin or the table's exact rectangle may block), the sharp test; its slack
-                    // is kept alike.
+                    // Near an obstacle (a disc's slack below `sharp_near`, under which a sub-bin
+                    // or the table's exact rectangle may block), the sharp test; its slack is
+                    // kept alike, and the sub-bin it found open is tested first next time.
                     let near =
                         (0..discs).any(|c| slack[b * discs + c] - (i - tested[b * discs + c]) as f64 * ds < sharp_near);
                     if near && sharp_slack[b] - (i - sharp_tested[b]) as f64 * ds <= 0.0 {
-                        let l = prepared.sharp_outer_slack(p, b);
-                        (sharp_slack[b], sharp_tested[b]) = (l, i);
+                        let (l, open) = prepared.sharp_outer_slack(p, b, usize::from(sharp_open[b]));
+                        (sharp_slack[b], sharp_tested[b], sharp_open[b]) = (l, i, open as u8);
                         if l < 0.0 {
                             r[b / 64] &= !(1 << (b % 64));
                         }
