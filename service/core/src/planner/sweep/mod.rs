@@ -65,10 +65,9 @@
 //! refined proof first; the sharp one after `BAND_PROBE_CHECKS` steps, which most band
 //! plans need fewer than, or before the first step where the refined proof's reachable set
 //! narrowed to `SHARP_FIRST_BINS` bins (there a proof is the likelier answer); the fine one
-//! last. Where
-//! the query-time search found no certified first step (a start nearer the walls than its
-//! bounds certify), the band's first `STEPS_FIRST_CHECKS` steps go before the refined proof,
-//! since exact checks plan many such starts in a few steps. With
+//! last. Where the query-time search found no certified first step (a start nearer the
+//! walls than its bounds certify), the band's first `STEPS_FIRST_CHECKS` steps go before
+//! the refined proof, since exact checks plan many such starts in a few steps. With
 //! [`SweepOptions::parallel_proofs`] they run on a second thread instead and whichever side
 //! decides first stops the other. Both give the same answers.
 //!
