@@ -1,5 +1,5 @@
 //! The masks' pass of a solve: the human's disc along the path (exact), each inner segment's
-//! certified planes from the cells its box touches, the forward sets of a plane, the plan's
+//! certified planes from the cells its box touches, the sets of a plane, the plan's
 //! extraction from them (a lazy walk), its certified clearance and its waypoints.
 
 use super::{
@@ -113,7 +113,7 @@ impl Sweep<'_> {
     }
 
     /// The forward inner sets of `plane` into `reach` (index = level); returns the last level
-    /// reached (n: the goal).
+    /// reached (n: the goal). What a solve no plane certifies reports as `reach_s`.
     pub(super) fn forward(&mut self, plane: usize, lv: &Levels) -> usize {
         self.reach.clear();
         let mut here = single(lv.b0);
@@ -129,8 +129,32 @@ impl Sweep<'_> {
         lv.n
     }
 
-    /// The plan the objective asks for, from the forward sets of `plane` that reached S.
-    /// Fills `bins`.
+    /// The backward-controllable inner sets of `plane` into `reach`: `reach[i]` the level-i
+    /// bins from which certified steps reach S (`reach[n]` every bin). Returns whether a
+    /// certified first step from θ0 enters them (a plan exists on the plane), and the levels
+    /// propagated. A plan needs no forward pass: every state a certified step from the
+    /// walk's state reaches is forward-reachable, so the walk inside these sets is the one
+    /// inside their intersection with the forward sets.
+    pub(super) fn controllable(&mut self, plane: usize, lv: &Levels) -> (bool, usize) {
+        let first = start_set(lv, self.seg[0][plane]);
+        if is_empty(first) {
+            return (false, 0);
+        }
+        self.reach.clear();
+        self.reach.resize(lv.n + 1, [u64::MAX; 4]);
+        let mut here = [u64::MAX; 4];
+        for i in (1..lv.n).rev() {
+            here = dilate_within(here, lv.m, self.seg[i][plane]);
+            if is_empty(here) {
+                return (false, lv.n - i);
+            }
+            self.reach[i] = here;
+        }
+        (!is_empty(and(first, self.reach[1])), lv.n)
+    }
+
+    /// The plan the objective asks for, from the controllable sets of `plane`, which hold one
+    /// ([`Self::controllable`]). Fills `bins`.
     pub(super) fn extract(&mut self, lv: &Levels, plane: usize) {
         match self.options.objective {
             Objective::Clearance => self.lazy_walk(lv, plane),
@@ -139,14 +163,9 @@ impl Sweep<'_> {
         }
     }
 
-    /// The controllable states, then a greedy walk from the start through them that keeps
-    /// its bin whenever that still reaches S, and otherwise turns the least.
+    /// A greedy walk from the start through the controllable states that keeps its bin
+    /// whenever that still reaches S, and otherwise turns the least.
     fn lazy_walk(&mut self, lv: &Levels, plane: usize) {
-        // Backward: C_i = R_i ∩ (states with a certified step into C_{i+1}).
-        for i in (1..lv.n).rev() {
-            let back = dilate_within(self.reach[i + 1], lv.m, self.seg[i][plane]);
-            self.reach[i] = and(self.reach[i], back);
-        }
         self.bins.clear();
         self.bins.push(lv.b0);
         self.bins.push(nearest_first_step(lv, and(self.reach[1], start_set(lv, self.seg[0][plane]))));

@@ -41,7 +41,7 @@ const CENTRE_BINS: i16 = 8;
 
 impl Sweep<'_> {
     /// Fills `bins` with the states of least cost from θ0 to S over `plane`'s certified steps
-    /// (the forward pass must have reached S through them): total rotation, plus with
+    /// (the plane holds a plan, [`Self::controllable`]): total rotation, plus with
     /// `centre` the angular clearance short of `CENTRE_BINS` at every level (then only where
     /// the costs cannot overflow: n·(m + 8) < 32 767, paths up to ~110 m). A tie goes to the
     /// first candidate in a fixed order (from level 1 on, keeping the bin first), so the
@@ -86,7 +86,7 @@ impl Sweep<'_> {
                 best = (total(j, b), b);
             }
         }
-        // (The forward sets reached S through these same steps, so some start reaches it.)
+        // (The plane holds a plan through these same steps, so some start reaches S.)
         debug_assert!(best.0.is_finite(), "no least-cost start although S was reached");
         self.bins.push(best.1);
         for i in 1..n {

@@ -29,9 +29,13 @@
 //! R_{i+1} = dilate_m(R_i ∩ M_i within M_i), and any state reached at s = S gives a plan
 //! valid by construction. It runs with the wide plane, then the margin plane, then the
 //! exact (distance ≥ 0) plane, and keeps the first that reaches S: the safest certified plan.
-//! Extraction intersects the forward sets with the backward-controllable ones and then walks
-//! forward greedily, staying on the previous bin whenever that still reaches S (little
-//! rotation), and merges equal steps into one waypoint segment.
+//! A plane is decided by its backward-controllable sets alone (B_n = every bin,
+//! B_i = dilate_m(B_{i+1} within M_i): a plan exists where a certified first step from θ0
+//! enters B_1), since every state a certified step from a reachable state reaches is
+//! reachable; only the exact plane's forward sets are computed, for `reach_s` (and where they
+//! do not reach S, no plane holds a plan: the planes nest). Extraction walks forward
+//! greedily inside the B_i, staying on the previous bin whenever that still reaches S
+//! (little rotation), and merges equal steps into one waypoint segment.
 //!
 //! **Start and human path.** Both are exact under SPEC §4 (interior overlap, no margin): the
 //! human's disc swept along each piece of the path against every nearby blocking square, the
@@ -86,10 +90,10 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 on the 2-core VM, whose speed moves by up to a half
-//! between sessions): about half are certified by the masks (21–38 µs, ~151 000
+//! between sessions): about half are certified by the masks (21–38 µs, ~136 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~153 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
-//! (0.40–0.69 ms), and one undecided (the whole band budget, 6–10 ms).
+//! (~152 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
+//! (0.40–0.69 ms), and none undecided (docs/sweep-log.md, part 3d).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
@@ -265,7 +269,9 @@ pub struct Sweep<'a> {
     /// anywhere in the bin and for θ at its centre (a step that keeps its bin).
     clb: BoundCache,
     clb_stay: BoundCache,
-    /// Forward sets R_i per inner level, then the controllable part of them.
+    /// Per inner level: a plane's backward-controllable sets ([`Sweep::controllable`]), or
+    /// the exact plane's forward sets ([`Sweep::forward`]), or the query-time refinement's
+    /// forward sets made controllable (`refined_sets`).
     reach: Vec<BinMask>,
     /// The query-time refinement's sets (`refined_sets`): per inner segment the bins
     /// certified over their whole width, and (from segment 1) the bins certified at their
@@ -638,18 +644,29 @@ impl<'a> Sweep<'a> {
             Err(outcome) => return outcome,
         };
 
-        // Inner: wide, margin, exact planes; the first that reaches S.
+        // Inner: wide, margin, exact planes; the first that holds a plan. Each is decided by
+        // its backward-controllable sets alone, except the exact plane: its forward sets go
+        // first, since they give `reach_s` where no plane holds a plan, and where they do not
+        // reach S no plane holds one (the planes nest) and its backward pass is skipped.
         let margin = self.prepared().safety_margin();
         let wide = self.prepared().options().wide_clearance.max(margin);
-        let mut reach_s = 0.0;
         let planes: &[(usize, f64)] = match self.options.objective {
             Objective::Clearance | Objective::Centre => &[(2, wide), (1, margin), (0, 0.0)],
             Objective::Rotation => &[(1, margin), (0, 0.0)],
         };
+        let mut exact_reached = None;
         for &(plane, threshold) in planes {
-            let reached = self.forward(plane, &lv);
-            work.iterations += reached as u64;
-            if reached == lv.n {
+            if plane == 0 {
+                let reached = self.forward(0, &lv);
+                work.iterations += reached as u64;
+                exact_reached = Some(reached);
+                if reached < lv.n {
+                    break;
+                }
+            }
+            let (plan, levels) = self.controllable(plane, &lv);
+            work.iterations += levels as u64;
+            if plan {
                 self.extract(&lv, plane);
                 self.grid = Grid::new(1, deviation.theta0());
                 // (A plan on the wide plane is wide clear throughout; else the clearance
@@ -660,10 +677,10 @@ impl<'a> Sweep<'a> {
                 self.counters.certified += 1;
                 return PlanOutcome::Found(self.plan(deviation, &lv));
             }
-            if plane == 0 {
-                reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
-            }
         }
+        // How far the exact plane certifies.
+        let reached = exact_reached.unwrap_or_else(|| self.forward(0, &lv));
+        let mut reach_s = if reached == 0 { 0.0 } else { lv.s(reached) };
 
         // Outer: proof of infeasibility?
         let masks = self.prover(deviation, search).outer(Proof::Masks, None, None);
