@@ -37,7 +37,7 @@ impl Sweep<'_> {
         prefetch_spare(&mut self.seg, lv.n);
         prefetch_spare(&mut self.points, lv.n + 1);
         prefetch_spare(&mut self.reach, lv.n + 1);
-        path.points_at_into((0..=lv.n).map(|i| lv.s(i)), &mut self.points);
+        path.points_at_into((0..lv.n + 1).map(|i| lv.s(i)), &mut self.points);
         prepared.prefetch_along(&self.points);
         human_along_path(prepared, path, lv, &self.points, self.checker.system().human_radius, work)?;
 
