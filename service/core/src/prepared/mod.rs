@@ -272,6 +272,20 @@ impl PreparedMap {
         (floor_to_i64((p.x - self.origin.x) * self.inv_res), floor_to_i64((p.y - self.origin.y) * self.inv_res))
     }
 
+    /// The padded-grid cells holding `p` − ε and `p` + ε (ε in cells, per axis, far above
+    /// the rounding of `p`'s grid coordinates): a box of cells rounded outwards, as
+    /// `floor(x ∓ ε)` give it, or a cell wider where x ∓ 2ε − ½ falls on a tie of the
+    /// rounding. Each corner is an integer n with |n − (x ∓ 2ε − ½)| ≤ ½, so the lower one is
+    /// below x − ε and the upper one above x + ε − 1. (Four `floor_to_i64` cost ~45
+    /// instructions a level of the sweep's masks' pass, callgrind; these roundings ~16.)
+    /// Meaningful for points in the padded grid (the map's cells lie at 1 and beyond);
+    /// elsewhere a corner may be any value outside the grid.
+    pub fn cell_span(&self, p: Point2<f64>, eps: f64) -> ((i64, i64), (i64, i64)) {
+        let (x, y) = self.grid_coords(p);
+        let ((x0, x1), (y0, y1)) = (outward_cells(x, eps), outward_cells(y, eps));
+        ((x0, y0), (x1, y1))
+    }
+
     /// `p` in padded-grid units: cell (ix, iy) spans [ix, ix + 1) × [iy, iy + 1).
     pub fn grid_coords(&self, p: Point2<f64>) -> (f64, f64) {
         ((p.x - self.origin.x) * self.inv_res, (p.y - self.origin.y) * self.inv_res)
@@ -319,6 +333,12 @@ fn round_hint(x: f64) -> i64 {
     (x + TWO_52).to_bits().wrapping_sub(TWO_52.to_bits()) as i64
 }
 
+/// [`PreparedMap::cell_span`] on one axis: floor(x − ε) and floor(x + ε), or one cell
+/// further out where the rounding ties.
+fn outward_cells(x: f64, eps: f64) -> (i64, i64) {
+    (round_hint(x - 2.0 * eps - 0.5), round_hint(x + 2.0 * eps - 0.5))
+}
+
 /// A hint to load the cache line holding `p`; never reads `p` (a no-op off x86-64).
 #[inline(always)]
 pub(crate) fn prefetch(p: *const i8) {
@@ -335,6 +355,28 @@ pub(crate) fn prefetch(p: *const i8) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cells `cell_span` gives hold floor(x ∓ ε) at the most one cell further out, at
+    /// cell boundaries, ε from them, ties of the rounding and in between.
+    #[test]
+    fn cell_spans_round_outwards_by_at_most_a_cell() {
+        let eps = 2e-8;
+        let mut xs = vec![0.5, 1.0, 7.25, 1234.999_999, 1e5 + 0.3];
+        for k in [1.0, 2.0, 17.0, 640.0, 99_999.0] {
+            for d in [0.0, eps, -eps, 2.0 * eps, -2.0 * eps, 0.5, 0.5 + 2.0 * eps, 0.5 - 2.0 * eps, 1e-12, -1e-12] {
+                xs.push(k + d);
+            }
+        }
+        for x in xs {
+            let (lo, hi) = outward_cells(x, eps);
+            let (floor_lo, floor_hi) = ((x - eps).floor() as i64, (x + eps).floor() as i64);
+            assert!(lo == floor_lo || lo == floor_lo - 1, "{x}: {lo} against {floor_lo}");
+            assert!(hi == floor_hi || hi == floor_hi + 1, "{x}: {hi} against {floor_hi}");
+        }
+        // Away from boundaries and ties, exactly the floors.
+        assert_eq!(outward_cells(7.25, eps), (7, 7));
+        assert_eq!(outward_cells(3.0, eps), (2, 3));
+    }
 
     #[test]
     fn round_hint_rounds_in_range_and_leaves_the_grid_elsewhere() {

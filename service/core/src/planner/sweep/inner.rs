@@ -7,7 +7,6 @@ use super::{
 };
 use crate::collision::State;
 use crate::deviation::Deviation;
-use crate::map::floor_to_i64;
 use crate::plan::Plan;
 use crate::prepared::{BIN_WIDTH, BINS, BinMask, CellMasks, PreparedMap};
 use nalgebra::Point2;
@@ -44,10 +43,7 @@ impl Sweep<'_> {
         let res = prepared.resolution();
         let eps = 1e-9 * res.max(1.0) / res; // in cells
         // The cells holding p − ε and p + ε: a box's cells are rounded outwards.
-        let corners = |p: Point2<f64>| {
-            let (x, y) = prepared.grid_coords(p);
-            ((floor_to_i64(x - eps), floor_to_i64(y - eps)), (floor_to_i64(x + eps), floor_to_i64(y + eps)))
-        };
+        let corners = |p: Point2<f64>| prepared.cell_span(p, eps);
         self.spans.clear();
         let mut between = InnerVertices::new(path);
         let mut here = corners(self.points[0]);
