@@ -336,7 +336,9 @@ fn round_hint(x: f64) -> i64 {
 /// [`PreparedMap::cell_span`] on one axis: floor(x − ε) and floor(x + ε), or one cell
 /// further out where the rounding ties.
 fn outward_cells(x: f64, eps: f64) -> (i64, i64) {
-    (round_hint(x - 2.0 * eps - 0.5), round_hint(x + 2.0 * eps - 0.5))
+    // (The offsets apart from x, so that a loop computes them once.)
+    let (lo, hi) = (-2.0 * eps - 0.5, 2.0 * eps - 0.5);
+    (round_hint(x + lo), round_hint(x + hi))
 }
 
 /// A hint to load the cache line holding `p`; never reads `p` (a no-op off x86-64).
@@ -361,7 +363,7 @@ mod tests {
     #[test]
     fn cell_spans_round_outwards_by_at_most_a_cell() {
         let eps = 2e-8;
-        let mut xs = vec![0.5, 1.0, 7.25, 1234.999_999, 1e5 + 0.3];
+        let mut xs = vec![0.5, 1.0, 7.25, 1_234.999_999, 1e5 + 0.3];
         for k in [1.0, 2.0, 17.0, 640.0, 99_999.0] {
             for d in [0.0, eps, -eps, 2.0 * eps, -2.0 * eps, 0.5, 0.5 + 2.0 * eps, 0.5 - 2.0 * eps, 1e-12, -1e-12] {
                 xs.push(k + d);
