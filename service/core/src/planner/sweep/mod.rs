@@ -90,9 +90,9 @@
 //!
 //! Order and cost (the bench's 200 willow deviations, l = 6 m; `cargo bench -p tandem-benches
 //! --bench core -- sweep`, per-query p50 on the 2-core VM, whose speed moves by up to a half
-//! between sessions): about half are certified by the masks (21–38 µs, ~136 000
+//! between sessions): about half are certified by the masks (15–38 µs, ~131 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~152 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
+//! (~147 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
 //! (0.40–0.69 ms), and none undecided (docs/sweep-log.md, part 3d).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
