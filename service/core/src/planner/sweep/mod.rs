@@ -92,8 +92,8 @@
 //! --bench core -- sweep`, per-query p50 on the 2-core VM, whose speed moves by up to a half
 //! between sessions): about half are certified by the masks (15–38 µs, ~131 000
 //! instructions, the memory they read prefetched: see `segments`), a tenth proven by them
-//! (~147 000), a quarter certified at query time (0.11–0.19 ms), a sixth left to the band
-//! (0.40–0.69 ms), and none undecided (docs/sweep-log.md, part 3d).
+//! (~147 000), a quarter certified at query time (0.07–0.19 ms), a sixth left to the band
+//! (0.19–0.69 ms), and none undecided (docs/sweep-log.md, part 3d).
 //! `benches/examples/sweep_classes.rs` solves one class in a loop, for profilers.
 
 use super::guided::Guidance;
