@@ -241,6 +241,9 @@ fn on_generated_and_shared_maps(test: fn(&Map, u32, &str)) {
         let map = tandem_core::map::generate::generate(seed, &Default::default()).unwrap();
         test(&map, 4000, &format!("generated seed {seed}"));
     }
+    // At 10 cm, whose cells the preparation splits in four.
+    let coarse = tandem_core::map::generate::FloorPlanOptions { resolution: 0.1, ..Default::default() };
+    test(&tandem_core::map::generate::generate(2, &coarse).unwrap(), 4000, "generated seed 2 at 10 cm");
     let Some(maps) = tandem_tests::shared_maps() else { return };
     for path in maps {
         let map = tandem_core::map::ros::load(&path).unwrap();

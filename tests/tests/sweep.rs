@@ -9,6 +9,7 @@ use tandem_core::PlanStatus;
 use tandem_core::cases::{SamplingOptions, sample_cases};
 use tandem_core::collision::{CheckerOptions, CollisionChecker};
 use tandem_core::deviation::Deviation;
+use tandem_core::map::generate::FloorPlanOptions;
 use tandem_core::map::{CellState, Map};
 use tandem_core::planner::{
     AnyPlanner, Lattice, LatticeOptions, Objective, PlanOutcome, PlanResult, PlannerConfig, Rrt, RrtOptions, Search,
@@ -119,6 +120,11 @@ fn sweep_plans_on_generated_maps_are_valid_and_infeasible_only_when_proven() {
         let c = sweep_map(&map, 400, seed, &format!("generated seed {seed}"));
         assert_sensible(&c, "generated");
     }
+    // At 10 cm, whose cells the preparation splits in four: the same obstacles, finer masks.
+    let coarse = FloorPlanOptions { resolution: 0.1, ..Default::default() };
+    let map = tandem_core::map::generate::generate(3, &coarse).unwrap();
+    let c = sweep_map(&map, 400, 3, "generated seed 3 at 10 cm");
+    assert_sensible(&c, "generated at 10 cm");
 }
 
 #[test]

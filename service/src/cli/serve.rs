@@ -91,10 +91,11 @@ pub fn run(args: ServeArgs) -> Result<ExitCode> {
     prepared.prepare_all();
     let stats = prepared.stats();
     eprintln!(
-        "tandem serve: map prepared (sweep, GuidanceNet) in {:.0} ms ({} of {} tiles, {:.1} MB)",
+        "tandem serve: map prepared (sweep, GuidanceNet) in {:.0} ms ({} of {} tiles of {:.1} cm cells, {:.1} MB)",
         started.elapsed().as_secs_f64() * 1e3,
         stats.tiles_built,
         stats.tiles_total,
+        prepared.resolution() * 100.0,
         stats.bytes as f64 / 1e6
     );
     let model = if args.no_model { None } else { super::plan::guidance_model(Planner::Guided, args.model.as_deref())? };

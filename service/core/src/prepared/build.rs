@@ -3,8 +3,8 @@
 
 use super::bounds::OuterDisc;
 use super::{
-    BIN_WIDTH, BINS, CORNER_RADIUS_FRACTION, FINE_SPLIT, PrepareOptions, PreparedMap, SHARP_SPLIT, TABLE_COVER,
-    TABLE_INSCRIBED, TILE,
+    BIN_WIDTH, BINS, CORNER_RADIUS_FRACTION, FINE_SPLIT, MAX_CELL, MAX_SPLIT_CELLS, PrepareOptions, PreparedMap,
+    SHARP_SPLIT, TABLE_COVER, TABLE_INSCRIBED, TILE,
 };
 use super::{bin_center, sub_bin_center};
 use crate::collision::{CollisionChecker, squared_distance_transform};
@@ -28,8 +28,11 @@ impl PreparedMap {
         let started = Instant::now();
         let system = *checker.system();
         let margin = checker.safety_margin();
-        let (width, height, blocked) = checker.padded_grid();
-        let (origin, res) = checker.grid_placement();
+        let (map_width, map_height, map_blocked) = checker.padded_grid();
+        let (origin, map_res) = checker.grid_placement();
+        let split = cell_split(map_width, map_height, map_res);
+        let blocked = split_cells(map_width, map_height, map_blocked, split);
+        let (width, height, res) = (map_width * split, map_height * split, map_res / split as f64);
         let wide = if options.wide_clearance.is_finite() { options.wide_clearance.max(margin) } else { margin };
 
         // The half-cell lattice: (2W + 1) × (2H + 1) points; point (i, j) lies in cell square
@@ -217,6 +220,33 @@ impl PreparedMap {
     }
 }
 
+/// Cells per map cell side of a preparation of a `width` × `height` grid of `res` cells: the
+/// most that keeps a cell at least [`MAX_CELL`] wide and the cells within [`MAX_SPLIT_CELLS`].
+/// (Each map cell becomes split × split cells with its blocking: the same squares, so the
+/// same obstacles and soundness, and cells whose masks are conservative by a smaller radius.)
+pub(super) fn cell_split(width: usize, height: usize, res: f64) -> usize {
+    let by_size = (res / MAX_CELL * (1.0 + 1e-9)).floor();
+    let by_count = (MAX_SPLIT_CELLS as f64 / (width as f64 * height as f64).max(1.0)).sqrt().floor();
+    let split = by_count.min(by_size);
+    // (Written so that a NaN gives 1: `min` would drop it.)
+    if by_size >= 1.0 && split >= 1.0 { split as usize } else { 1 }
+}
+
+/// `blocked` (`width` × `height`, row-major) with each cell split into `split` × `split`.
+fn split_cells(width: usize, height: usize, blocked: &[bool], split: usize) -> std::borrow::Cow<'_, [bool]> {
+    if split == 1 {
+        return blocked.into();
+    }
+    let mut out = Vec::with_capacity(width * height * split * split);
+    for row in blocked.chunks(width) {
+        let wide: Vec<bool> = row.iter().flat_map(|&b| std::iter::repeat_n(b, split)).collect();
+        for _ in 0..split {
+            out.extend_from_slice(&wide);
+        }
+    }
+    out.into()
+}
+
 /// A lattice shift: which parity grid, and the offset in its columns and rows.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Shift {
@@ -301,4 +331,34 @@ fn cover_gap(system: &SystemParams, discs: &[(f64, f64, f64)]) -> f64 {
         }
     }
     gap + 0.5 * sx.hypot(sy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coarse_cells_split_to_at_least_max_cell_within_the_cell_budget() {
+        assert_eq!(cell_split(1000, 800, 0.05), 1);
+        assert_eq!(cell_split(600, 500, 0.1), 2);
+        assert_eq!(cell_split(600, 500, 0.099), 1);
+        // 100 × 80 m at 5 cm would be 3.2 M cells.
+        assert_eq!(cell_split(1000, 800, 0.1), 1);
+        assert_eq!(cell_split(300, 200, 0.2), 4);
+        // 2000 × 2000 cells of 20 cm split in 4 would be 64 M cells: no more than the budget.
+        assert_eq!(cell_split(2000, 2000, 0.2), 1);
+        assert_eq!(cell_split(1000, 1000, 0.2), 1);
+        assert_eq!(cell_split(600, 600, 0.2), 2);
+        assert_eq!(cell_split(0, 0, f64::NAN), 1);
+    }
+
+    #[test]
+    fn split_cells_repeat_each_cell_in_a_square() {
+        let blocked = [true, false, false, false, false, true];
+        let split = split_cells(3, 2, &blocked, 2);
+        let rows: Vec<&[bool]> = split.chunks(6).collect();
+        let (t, f) = (true, false);
+        assert_eq!(rows, [[t, t, f, f, f, f], [t, t, f, f, f, f], [f, f, f, f, t, t], [f, f, f, f, t, t]]);
+        assert_eq!(&*split_cells(3, 2, &blocked, 1), &blocked);
+    }
 }

@@ -1,5 +1,6 @@
-//! A map prepared once for the sweep planner ([`crate::planner::sweep`]): for every map cell c
-//! (the human's pivot anywhere in the closed cell) and every orientation bin b (N = 256 bins
+//! A map prepared once for the sweep planner ([`crate::planner::sweep`]): for every cell c
+//! (a map cell, or one of the [`MAX_CELL`] squares a coarser map's cells are split into; the
+//! human's pivot anywhere in the closed cell) and every orientation bin b (N = 256 bins
 //! of width w = 2π/N, centre θ_b, half width δ = w/2), four 256-bit masks over the bins:
 //!
 //! - `maybe_free` (OUTER approximation): bit b is cleared only if *every* configuration
@@ -81,6 +82,17 @@ pub const BINS: usize = 256;
 pub const BIN_WIDTH: f64 = TAU / BINS as f64;
 /// Cells per tile side (one 64-bit word per tile row).
 const TILE: usize = 64;
+/// Smallest cell a coarser map's cells are split into. Masks are conservative by a cell's
+/// radius, so a map of 10 cm cells prepared at 5 cm has more deviations decided by its
+/// masks: on willow at 10 cm, of 200 deviations of 6 m, 111 certified and 14 proven instead
+/// of 75 and 10, and the median solve 146 000 instructions instead of 376 000, for 61 MB
+/// instead of 17 (docs/sweep-log.md, part 3f). Finer than 5 cm is not worth it: willow at
+/// 5 cm prepared at 2.5 cm took 3.7 times the memory, and its 200 solves as many
+/// instructions (part 3b).
+pub const MAX_CELL: f64 = 0.05;
+/// Most cells a split preparation may have: an 80 × 60 m floor at [`MAX_CELL`] (the issue's
+/// bound on time and memory), so that no coarse map of a large area is split into more.
+const MAX_SPLIT_CELLS: usize = 1600 * 1200;
 /// Inner covering circles of the table.
 const TABLE_COVER: usize = 8;
 /// Outer inscribed discs of the table.
@@ -174,7 +186,7 @@ pub struct PreparedMap {
     options: PrepareOptions,
     system: SystemParams,
     margin: f64,
-    /// Padded grid placement (the checker's).
+    /// Padded grid placement: the checker's, its cells split on a map coarser than [`MAX_CELL`].
     origin: Point2<f64>,
     res: f64,
     /// 1 / `res`: lookups multiply (a division's latency is that of ~4 multiplications).
@@ -265,8 +277,9 @@ impl PreparedMap {
         self.res
     }
 
-    /// The padded-grid cell containing `p` (as [`crate::map::Map::cell_of`] does, but in the
-    /// padded grid, whose cell (1, 1) is the map's (0, 0)).
+    /// The prepared cell containing `p` (as [`crate::map::Map::cell_of`] does, but in the
+    /// padded grid: the map's cells within a blocking ring one map cell wide, split on a map
+    /// coarser than [`MAX_CELL`]).
     pub fn cell_of(&self, p: Point2<f64>) -> (i64, i64) {
         // Saturating casts without a libm call; NaN becomes 0, which lies in the blocking ring.
         (floor_to_i64((p.x - self.origin.x) * self.inv_res), floor_to_i64((p.y - self.origin.y) * self.inv_res))
