@@ -44,6 +44,7 @@
 //!   that died mid-request free their slots).
 
 use core::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -391,7 +392,8 @@ impl ServerEndpointBuilder {
 
     /// Whether the endpoint installs SIGINT/SIGTERM handlers and reports them as
     /// [`ServerError::TerminationRequested`] (default `true`: a daemon must release its shared
-    /// memory on exit). Turn it off in tests and in processes that handle signals themselves.
+    /// memory on exit), from then on, whatever signals follow. Turn it off in tests and in
+    /// processes that handle signals themselves.
     #[must_use]
     pub fn handle_termination_signals(mut self, on: bool) -> Self {
         self.handle_signals = on;
@@ -416,11 +418,14 @@ impl ServerEndpointBuilder {
         let node = create_node("tandem-server", self.handle_signals)?;
         // A daemon that crashed left its node behind; take its resources over before opening.
         cleanup_dead_nodes(&node);
-        if self.handle_signals {
-            // The first check installs iceoryx2's SIGINT/SIGTERM handlers; from then on they
-            // only set a flag that wait_for_requests reports.
+        let termination = if self.handle_signals {
+            // The first check installs iceoryx2's handlers (once a process); ours go on top
+            // and chain to them.
             let _ = node.wait(Duration::ZERO);
-        }
+            Some(TerminationFlag::register()?)
+        } else {
+            None
+        };
 
         let settings = PlanSettings { max_clients: self.max_clients };
         let plan = open_plan_service(&node, &names.plan, Some(settings))?
@@ -482,7 +487,7 @@ impl ServerEndpointBuilder {
             heartbeat_notifier,
             heartbeat,
             names,
-            handle_signals: self.handle_signals,
+            termination,
             cleanup_interval: self.cleanup_interval,
             last_cleanup: Mutex::new(Instant::now()),
             node,
@@ -527,10 +532,46 @@ pub struct ServerEndpoint {
     heartbeat_notifier: Notifier<Ipc>,
     heartbeat: EventFactory<Ipc>,
     names: ServiceNames,
-    handle_signals: bool,
+    /// Set by SIGINT/SIGTERM; `None` with signal handling off.
+    termination: Option<TerminationFlag>,
     cleanup_interval: Duration,
     last_cleanup: Mutex<Instant>,
     node: Node<Ipc>,
+}
+
+/// A flag that SIGINT and SIGTERM set and nothing clears. iceoryx2 alone keeps only the last
+/// of the dozen signals it catches (SIGCONT and SIGURG among them), and reading it clears it:
+/// the SIGCONT that systemd and timeout(1) send right after SIGTERM erased the SIGTERM, and
+/// the daemon served on (3 of 12 `timeout 8 tandem serve` runs).
+#[derive(Debug)]
+struct TerminationFlag {
+    raised: Arc<AtomicBool>,
+    registrations: Vec<signal_hook::SigId>,
+}
+
+impl TerminationFlag {
+    fn register() -> Result<Self, TransportError> {
+        let raised = Arc::new(AtomicBool::new(false));
+        let mut registrations = Vec::new();
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            let id = signal_hook::flag::register(signal, Arc::clone(&raised))
+                .map_err(|e| TransportError::Node(format!("install the handler of signal {signal}: {e}").into()))?;
+            registrations.push(id);
+        }
+        Ok(Self { raised, registrations })
+    }
+
+    fn raised(&self) -> bool {
+        self.raised.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for TerminationFlag {
+    fn drop(&mut self) {
+        for id in self.registrations.drain(..) {
+            signal_hook::low_level::unregister(id);
+        }
+    }
 }
 
 impl ServerEndpoint {
@@ -594,7 +635,7 @@ impl ServerEndpoint {
     /// Whether SIGINT/SIGTERM arrived (always `false` when signal handling is off).
     #[must_use]
     pub fn termination_requested(&self) -> bool {
-        self.handle_signals && self.node.wait(Duration::ZERO).is_err()
+        self.termination.as_ref().is_some_and(TerminationFlag::raised)
     }
 
     fn check_termination(&self) -> Result<(), ServerError> {

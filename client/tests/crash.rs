@@ -33,7 +33,7 @@ fn child_signal_server_process() {
     println!("\nTANDEM-CHILD-READY");
     let started = Instant::now();
     while started.elapsed() < Duration::from_secs(60) {
-        match server.wait_for_requests(Duration::from_millis(20)) {
+        match server.wait_for_requests(Duration::ZERO) {
             Ok(requests) => drop(requests),
             Err(tandem_client::ServerError::TerminationRequested) => {
                 server.shutdown();
@@ -43,6 +43,9 @@ fn child_signal_server_process() {
             Err(e) => panic!("{e}"),
         }
         server.publish_heartbeat().unwrap();
+        // Busy between checks, as a server is while it plans (a signal does not cut a sleep
+        // short: it resumes), so that signals sent together all arrive before the next check.
+        std::thread::sleep(Duration::from_millis(400));
     }
     panic!("no SIGTERM within 60 s");
 }
@@ -299,6 +302,23 @@ fn sigterm_shuts_the_server_down_gracefully() {
         client.plan(&event_in(1_000)),
         Err(ClientError::ServiceGone { reason: PlannerGone::ShutDown, .. })
     ));
+}
+
+/// systemd and timeout(1) send SIGCONT right after SIGTERM (so that a stopped process can act
+/// on it); the SIGTERM must not be lost behind it.
+#[test]
+fn sigterm_then_sigcont_still_shuts_the_server_down() {
+    let name = format!("test/sigcont-{}-{}", std::process::id(), MonoTime::now().as_nanos() % 1_000_000_007);
+    let mut child = spawn_child("child_signal_server_process", CHILD_SIGNAL_ENV, &name);
+    let mut client = Client::builder().service(&name).open().unwrap();
+    wait_until("the client sees the planner", || client.planner_alive());
+    let pid = child.id();
+    // As timeout(1) does, the SIGCONT a moment later: both before the server's next check.
+    let signals = format!("kill -TERM {pid}; sleep 0.02; kill -CONT {pid}");
+    let status = Command::new("sh").args(["-c", &signals]).status().unwrap();
+    assert!(status.success());
+    let exit = child.wait().unwrap();
+    assert!(exit.success(), "the server did not exit cleanly on SIGTERM + SIGCONT: {exit:?}");
 }
 
 /// Polls `cond` every 5 ms; fails the test after 10 s instead of hanging.
