@@ -289,13 +289,8 @@ fn node_of_process_exists(pid: u32) -> bool {
 
 #[test]
 fn sigterm_shuts_the_server_down_gracefully() {
-    let name = format!("test/sigterm-{}-{}", std::process::id(), MonoTime::now().as_nanos() % 1_000_000_007);
-    let mut child = spawn_child("child_signal_server_process", CHILD_SIGNAL_ENV, &name);
-    let mut client = Client::builder().service(&name).open().unwrap();
-    wait_until("the client sees the planner", || client.planner_alive());
-    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
-    assert!(status.success());
-    let exit = child.wait().unwrap();
+    let (child, mut client) = signal_server("sigterm");
+    let exit = signal_and_wait(child, "kill -TERM {pid}");
     assert!(exit.success(), "the server did not exit cleanly on SIGTERM: {exit:?}");
     // It said goodbye: the client knows at once, without waiting for a heartbeat timeout.
     assert!(matches!(
@@ -308,17 +303,26 @@ fn sigterm_shuts_the_server_down_gracefully() {
 /// on it); the SIGTERM must not be lost behind it.
 #[test]
 fn sigterm_then_sigcont_still_shuts_the_server_down() {
-    let name = format!("test/sigcont-{}-{}", std::process::id(), MonoTime::now().as_nanos() % 1_000_000_007);
-    let mut child = spawn_child("child_signal_server_process", CHILD_SIGNAL_ENV, &name);
+    let (child, _client) = signal_server("sigcont");
+    // The SIGCONT a moment later, as timeout(1) sends it: both before the server's next check.
+    let exit = signal_and_wait(child, "kill -TERM {pid}; sleep 0.02; kill -CONT {pid}");
+    assert!(exit.success(), "the server did not exit cleanly on SIGTERM + SIGCONT: {exit:?}");
+}
+
+/// A child process serving with signal handling on, and a client that has seen it alive.
+fn signal_server(what: &str) -> (Child, Client) {
+    let name = format!("test/{what}-{}-{}", std::process::id(), MonoTime::now().as_nanos() % 1_000_000_007);
+    let child = spawn_child("child_signal_server_process", CHILD_SIGNAL_ENV, &name);
     let mut client = Client::builder().service(&name).open().unwrap();
     wait_until("the client sees the planner", || client.planner_alive());
-    let pid = child.id();
-    // As timeout(1) does, the SIGCONT a moment later: both before the server's next check.
-    let signals = format!("kill -TERM {pid}; sleep 0.02; kill -CONT {pid}");
-    let status = Command::new("sh").args(["-c", &signals]).status().unwrap();
-    assert!(status.success());
-    let exit = child.wait().unwrap();
-    assert!(exit.success(), "the server did not exit cleanly on SIGTERM + SIGCONT: {exit:?}");
+    (child, client)
+}
+
+/// Runs the shell command `signals` with `{pid}` the child's, then waits for the child.
+fn signal_and_wait(mut child: Child, signals: &str) -> std::process::ExitStatus {
+    let signals = signals.replace("{pid}", &child.id().to_string());
+    assert!(Command::new("sh").args(["-c", &signals]).status().unwrap().success());
+    child.wait().unwrap()
 }
 
 /// Polls `cond` every 5 ms; fails the test after 10 s instead of hanging.
