@@ -291,7 +291,7 @@ impl PreparedMap {
     /// rounding. Each corner is an integer n with |n − (x ∓ 2ε − ½)| ≤ ½, so the lower one is
     /// below x − ε and the upper one above x + ε − 1. (Four `floor_to_i64` cost ~45
     /// instructions a level of the sweep's masks' pass, callgrind; these roundings ~16.)
-    /// Meaningful for points in the padded grid (the map's cells lie at 1 and beyond);
+    /// Meaningful for points in the padded grid (the map's cells lie inside its blocking ring);
     /// elsewhere a corner may be any value outside the grid.
     pub fn cell_span(&self, p: Point2<f64>, eps: f64) -> ((i64, i64), (i64, i64)) {
         let (x, y) = self.grid_coords(p);
